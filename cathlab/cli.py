@@ -1,0 +1,166 @@
+"""The ``cathlab`` command line.
+
+Every command prints millimetres (the paper's unit); everything inside is SI. Errors in user input
+end the command with one line on stderr naming the value and what is allowed (exit status 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from cathlab.scenario import Scenario, ScenarioError, describe_fields, load_scenario
+from master import SetpointError
+from slave import GainError
+from tuner import known_tuners
+
+#: Shipped scenarios live at the repository root; a bare name like ``paper`` resolves there.
+SHIPPED = Path(__file__).resolve().parents[1] / "scenarios"
+DEFAULT_SCENARIO = "paper"
+
+
+def resolve_scenario(name: str) -> Path:
+    """A path as given, else ``scenarios/NAME.toml`` (cwd first, then the shipped folder)."""
+    p = Path(name)
+    if p.suffix == ".toml" or p.exists():
+        return p
+    for base in (Path.cwd() / "scenarios", SHIPPED):
+        cand = base / f"{name}.toml"
+        if cand.is_file():
+            return cand
+    return p
+
+
+def _load(args: argparse.Namespace) -> Scenario:
+    scenario = load_scenario(resolve_scenario(args.scenario), overrides=args.set or None)
+    if getattr(args, "tuner", None):
+        scenario = scenario.with_overrides([f'tuner.name="{args.tuner}"'])
+    return scenario
+
+
+def format_table(summary: dict) -> str:
+    """A human table of a run summary (mm)."""
+    fe = summary["final_error_mm"]
+    rows = [
+        ("scenario", summary["scenario"]),
+        ("plant", summary["plant"]),
+        ("tuner", summary["tuner"]),
+        ("seed", summary["seed"]),
+        ("setpoints", summary["n_setpoints"]),
+        ("final error (mm)", f"{fe['mean']:.4f} +- {fe['std']:.4f}  (max {fe['max']:.4f})"),
+        ("RMS error (mm)", f"{summary['rms_error_mm']:.4f}"),
+        ("IAE (mm s)", f"{summary['iae_mm_s']:.4f}"),
+        ("max error (mm)", f"{summary['max_error_mm']:.4f}"),
+    ]
+    if summary.get("overshoot_pct_mean") is not None:
+        rows.append(("overshoot (mean %)", f"{summary['overshoot_pct_mean']:.1f}"))
+    st = summary.get("settling_time_s_mean")
+    rows.append(("2% settling (mean s)",
+                 f"{st:.3f} ({summary['settled_fraction'] * 100:.0f}% settled)" if st is not None
+                 else f"never within the hold ({summary['settled_fraction'] * 100:.0f}% settled)"))
+    if "tip" in summary:
+        t = summary["tip"]["final_error_mm"]
+        rows.append(("tip final error (mm)", f"{t['mean']:.4f} +- {t['std']:.4f}"))
+    for axis, g in summary.get("final_gains", {}).items():
+        rows.append((f"gains {axis}", f"kp={g['kp']:.4g} ki={g['ki']:.4g} kd={g['kd']:.4g}"))
+    w = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k.ljust(w)}  {v}" for k, v in rows)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from cathlab.lockstep import run_lockstep
+
+    scenario = _load(args)
+    result = run_lockstep(scenario, seed=args.seed)
+    summary = result.summary()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(format_table(summary))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from cathlab.lockstep import run_lockstep
+
+    scenario = _load(args)
+    print(f"cathlab demo: {scenario.description or scenario.name} (lockstep, virtual time)")
+    result = run_lockstep(scenario, seed=args.seed)
+    print(format_table(result.summary()))
+    return 0
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    for p in sorted(SHIPPED.glob("*.toml")):
+        try:
+            s = load_scenario(p)
+            print(f"{p.stem:12s} {s.description}")
+        except ScenarioError as exc:  # a broken shipped file must still be listed, loudly
+            print(f"{p.stem:12s} INVALID: {exc}")
+    return 0
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    scenario = _load(args)
+    rows = describe_fields(scenario.plant, "plant")
+    w = max(len(r[0]) for r in rows)
+    for key, value, unit, why in rows:
+        print(f"{key.ljust(w)}  {value:<10.4g} {unit:8s} {why}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="cathlab",
+        description="Robotic catheter simulator: MuJoCo slave, PID gains tuned by RL, over Zenoh.",
+    )
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    def scenario_args(sp: argparse.ArgumentParser, optional: bool = False) -> None:
+        if optional:
+            sp.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                            help=f"scenario file or shipped name (default: {DEFAULT_SCENARIO})")
+        else:
+            sp.add_argument("scenario", help="scenario file or shipped name (e.g. paper)")
+        sp.add_argument("--set", action="append", metavar="KEY=VALUE",
+                        help="override a scenario key, e.g. --set setpoints.count=10 (repeatable)")
+
+    r = sub.add_parser("run", help="run a scenario in lockstep and print its metrics (mm)")
+    scenario_args(r)
+    r.add_argument("--tuner", choices=known_tuners(), help="tuner to use (overrides tuner.name)")
+    r.add_argument("--seed", type=int, help="seed (overrides the scenario's)")
+    r.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    r.set_defaults(func=cmd_run)
+
+    d = sub.add_parser("demo", help="the embedded default: the paper scenario, end to end")
+    scenario_args(d, optional=True)
+    d.add_argument("--tuner", choices=known_tuners(), help="tuner to use")
+    d.add_argument("--seed", type=int, help="seed (overrides the scenario's)")
+    d.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("scenarios", help="list the shipped scenarios")
+    s.set_defaults(func=cmd_scenarios)
+
+    pa = sub.add_parser("params", help="print every plant parameter with its unit and rationale")
+    scenario_args(pa, optional=True)
+    pa.set_defaults(func=cmd_params)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ScenarioError, SetpointError, GainError) as exc:
+        print(f"cathlab: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cathlab: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,305 @@
+"""Scenario files (TOML): one file describes a whole run.
+
+A scenario names the plant variant and its parameters, the controller and its gains, the tuner,
+the setpoints, the duration and the seed. It is validated once, here, at the edge: an unknown
+key, a wrong type or an out-of-range value fails with one line naming the key, the value and the
+allowed range. ``--set key=value`` overrides use the same dotted keys.
+
+Example:
+    >>> s = load_scenario_text('seed = 3\\n[setpoints]\\nkind = "constant"\\nvalue_mm = 1.0\\n')
+    >>> s.seed, s.setpoints["kind"], s.plant.variant
+    (3, 'constant', 'rigid')
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from master.setpoints import SetpointError, SetpointSource, make_source
+from sim import AxisParams, BacklashParams, PlantParams, SensorParams
+from sim.params import VARIANTS
+from slave import ControllerConfig, GainBounds, Gains
+from slave.pid import BASE_GAINS
+
+#: Tuners known to the CLI (more arrive with the tuner issues).
+TUNERS = ("fixed",)
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run: the message names the key, the value and what is allowed."""
+
+
+_MISSING = object()
+
+
+class _Table:
+    """A TOML table read key by key with a spec; leftover keys are reported as unknown."""
+
+    def __init__(self, data: Any, path: str) -> None:
+        if not isinstance(data, Mapping):
+            raise ScenarioError(f"{path or 'scenario'} = {data!r}: expected a table")
+        self.data = dict(data)
+        self.path = path
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def num(self, name: str, default: float, lo: float, hi: float, unit: str = "", *,
+            lo_open: bool = False, integer: bool = False) -> float:
+        self.used.add(name)
+        v = self.data.get(name, default)
+        b = "(" if lo_open else "["
+        kind = "an integer" if integer else "a number"
+        want = f"expected {kind} in {b}{lo:g}, {hi:g}]{' ' + unit if unit else ''}"
+        if isinstance(v, bool) or not isinstance(v, int if integer else (int, float)):
+            raise ScenarioError(f"{self.key(name)} = {v!r} ({type(v).__name__}): {want}")
+        if not (math.isfinite(v) and (v > lo if lo_open else v >= lo) and v <= hi):
+            raise ScenarioError(f"{self.key(name)} = {v!r}: {want}")
+        return int(v) if integer else float(v)
+
+    def text(self, name: str, default: str, choices: tuple[str, ...] | None = None) -> str:
+        self.used.add(name)
+        v = self.data.get(name, default)
+        if not isinstance(v, str):
+            raise ScenarioError(f"{self.key(name)} = {v!r} ({type(v).__name__}): expected a string")
+        if choices is not None and v not in choices:
+            raise ScenarioError(f"{self.key(name)} = {v!r}: expected one of {', '.join(choices)}")
+        return v
+
+    def sub(self, name: str) -> _Table:
+        self.used.add(name)
+        return _Table(self.data.get(name, {}), self.key(name))
+
+    def raw(self, name: str, default: Any = _MISSING) -> Any:
+        self.used.add(name)
+        return self.data.get(name, default)
+
+    def done(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            allowed = ", ".join(sorted(self.used))
+            raise ScenarioError(
+                f"{self.key(unknown[0])}: unknown key (allowed here: {allowed})"
+            )
+
+
+def _dataclass_from(cls: type, table: _Table, base: Any) -> Any:
+    """Read every ``spec`` field of a params dataclass from ``table`` (defaults from ``base``)."""
+    values = {}
+    for f in fields(cls):
+        rng = f.metadata.get("range")
+        if rng is None:
+            continue
+        lo, hi = rng
+        values[f.name] = table.num(f.name, getattr(base, f.name), lo, hi, f.metadata["unit"],
+                                   lo_open=f.metadata.get("lo_open", False))
+    table.done()
+    return cls(**values)
+
+
+def _plant(t: _Table) -> PlantParams:
+    variant = t.text("variant", "rigid", VARIANTS)
+    base = PlantParams.for_variant(variant)
+    timestep = t.num("timestep", base.timestep, 0.0, 0.01, "s", lo_open=True)
+    axial = _dataclass_from(AxisParams, t.sub("axial"), base.axial)
+    rotation = None
+    if t.has("rotation"):
+        rotation = _dataclass_from(AxisParams, t.sub("rotation"), base.rotation_axis)
+    sensor = _dataclass_from(SensorParams, t.sub("sensor"), base.sensor)
+    backlash = base.backlash
+    if t.has("backlash"):
+        if variant != "backlash":
+            raise ScenarioError(
+                f"{t.key('backlash')}: only allowed with plant.variant = \"backlash\" "
+                f"(got {variant!r})"
+            )
+        backlash = _dataclass_from(BacklashParams, t.sub("backlash"), base.backlash)
+    t.done()
+    return PlantParams(variant=variant, axial=axial, rotation=rotation, backlash=backlash,
+                       sensor=sensor, timestep=timestep)
+
+
+def _gains(t: _Table, default: Gains, bounds: GainBounds) -> Gains:
+    g = Gains(*(t.num(n, getattr(default, n), bounds.lo, bounds.hi) for n in ("kp", "ki", "kd")))
+    t.done()
+    return g
+
+
+def _bounds(t: _Table, lo: float, hi: float) -> GainBounds:
+    glo = t.num("gain_min", lo, 0.0, 1e3)
+    ghi = t.num("gain_max", hi, 0.0, 1e3, lo_open=True)
+    if not glo < ghi:
+        raise ScenarioError(f"{t.key('gain_min')} = {glo!r}: expected < gain_max = {ghi!r}")
+    return GainBounds(glo, ghi)
+
+
+def _controller(t: _Table) -> ControllerConfig:
+    rate = t.num("rate_hz", 1000.0, 1.0, 20000.0, "Hz")
+    bounds = _bounds(t, 0.01, 10.0)
+    d_scale = t.num("d_scale", 0.1, 0.0, 10.0)
+    tau = t.num("d_filter_tau", 5e-3, 0.0, 1.0, "s")
+    delay = t.num("control_delay_ticks", 1, 0, 1, integer=True)
+    axial = _gains(t.sub("axial"), BASE_GAINS, bounds)
+    rotation = _gains(t.sub("rotation"), BASE_GAINS, bounds)
+    t.done()
+    return ControllerConfig(rate_hz=rate, axial=axial, rotation=rotation, gain_bounds=bounds,
+                            d_scale=d_scale, d_filter_tau=tau, control_delay_ticks=int(delay))
+
+
+@dataclass(frozen=True)
+class TunerConfig:
+    """Which tuner sets the gains, its tuning range (the paper's [1e-2, 1.0]) and period."""
+
+    name: str = "fixed"
+    bounds: GainBounds = GainBounds(0.01, 1.0)
+    period_s: float = 1.0
+
+
+def _tuner(t: _Table) -> TunerConfig:
+    name = t.text("name", "fixed", TUNERS)
+    bounds = _bounds(t, 0.01, 1.0)
+    period = t.num("period_s", 1.0, 0.0, 3600.0, "s", lo_open=True)
+    t.done()
+    return TunerConfig(name=name, bounds=bounds, period_s=period)
+
+
+@dataclass(frozen=True)
+class MasterConfig:
+    """Operator side: how often setpoints are sent."""
+
+    publish_hz: float = 100.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario. ``raw`` keeps the TOML data so overrides can be re-validated."""
+
+    name: str
+    description: str
+    seed: int
+    duration_s: float | None
+    plant: PlantParams
+    controller: ControllerConfig
+    tuner: TunerConfig
+    master: MasterConfig
+    setpoints: dict
+    raw: dict = field(repr=False, default_factory=dict)
+    base_dir: Path | None = None
+
+    def source(self, seed: int | None = None) -> SetpointSource:
+        """The setpoint source of this scenario (seeded by the scenario seed unless given)."""
+        return make_source(self.setpoints, seed=self.seed if seed is None else seed,
+                           base_dir=self.base_dir, dt=self.controller.dt)
+
+    def duration(self, source: SetpointSource | None = None) -> float:
+        return self.duration_s if self.duration_s is not None else (source or self.source()).duration
+
+    def with_overrides(self, assignments: list[str]) -> Scenario:
+        """A new scenario with ``key=value`` overrides (TOML values) applied and re-validated."""
+        data = copy.deepcopy(self.raw)
+        for a in assignments:
+            key, value = parse_assignment(a)
+            node = data
+            parts = key.split(".")
+            for p in parts[:-1]:
+                nxt = node.setdefault(p, {})
+                if not isinstance(nxt, dict):
+                    raise ScenarioError(f"--set {a}: {p!r} is a value, not a table")
+                node = nxt
+            node[parts[-1]] = value
+        return load_scenario_data(data, base_dir=self.base_dir)
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """Parse ``key=value`` where value is a TOML value (bare words are taken as strings)."""
+    if "=" not in text:
+        raise ScenarioError(f"--set {text!r}: expected key=value, e.g. setpoints.count=10")
+    key, value = (s.strip() for s in text.split("=", 1))
+    if not key or not all(p.replace("_", "").isalnum() for p in key.split(".")):
+        raise ScenarioError(f"--set {text!r}: expected a dotted key such as plant.axial.mass")
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value
+    return key, parsed
+
+
+def load_scenario_data(data: Mapping[str, Any], base_dir: Path | None = None) -> Scenario:
+    """Validate a scenario given as a mapping (parsed TOML)."""
+    t = _Table(data, "")
+    name = t.text("name", "scenario")
+    description = t.text("description", "")
+    seed = int(t.num("seed", 0, 0, 2**32 - 1, integer=True))
+    dur = t.raw("duration_s", None)
+    if dur is not None:
+        dur = t.num("duration_s", 0.0, 0.0, 86400.0, "s", lo_open=True)
+    try:
+        plant = _plant(t.sub("plant"))
+    except ValueError as exc:
+        raise ScenarioError(str(exc).replace("PlantParams.", "plant.")) from None
+    controller = _controller(t.sub("controller"))
+    tuner = _tuner(t.sub("tuner"))
+    mt = t.sub("master")
+    master = MasterConfig(publish_hz=mt.num("publish_hz", 100.0, 0.1, 10000.0, "Hz"))
+    mt.done()
+    sp = t.raw("setpoints", {})
+    if not isinstance(sp, Mapping):
+        raise ScenarioError(f"setpoints = {sp!r}: expected a table")
+    t.done()
+    scenario = Scenario(name=name, description=description, seed=seed, duration_s=dur,
+                        plant=plant, controller=controller, tuner=tuner, master=master,
+                        setpoints=dict(sp), raw=copy.deepcopy(dict(data)), base_dir=base_dir)
+    try:
+        scenario.source()  # validates the setpoint table (and the file, if any)
+    except SetpointError as exc:
+        raise ScenarioError(str(exc)) from None
+    return scenario
+
+
+def load_scenario_text(text: str, base_dir: Path | None = None) -> Scenario:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"scenario is not valid TOML: {exc}") from None
+    return load_scenario_data(data, base_dir=base_dir)
+
+
+def load_scenario(path: str | Path, overrides: list[str] | None = None) -> Scenario:
+    """Load and validate a scenario file; a missing file names the path."""
+    p = Path(path)
+    if not p.is_file():
+        raise ScenarioError(f"scenario file not found: {p}")
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario file {p}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
+    s = load_scenario_data(data, base_dir=p.parent)
+    if s.name == "scenario" and "name" not in data:
+        s = load_scenario_data({**data, "name": p.stem}, base_dir=p.parent)
+    return s.with_overrides(overrides) if overrides else s
+
+
+def describe_fields(obj: Any, prefix: str) -> list[tuple[str, Any, str, str]]:
+    """(key, value, unit, why) of every documented parameter: the README's parameter table."""
+    rows = []
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if is_dataclass(v):
+            rows += describe_fields(v, f"{prefix}.{f.name}")
+        elif "unit" in f.metadata:
+            rows.append((f"{prefix}.{f.name}", v, f.metadata["unit"], f.metadata["doc"]))
+    return rows

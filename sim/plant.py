@@ -1,0 +1,162 @@
+"""The simulated slave device: MuJoCo physics behind named accessors, plus the encoder model.
+
+Callers never index ``qpos``: they ask for ``carriage_position()``, ``tip_position()`` and so on.
+One control step (``step()``) advances physics by ``n_substeps`` MuJoCo steps; the ratio of the
+control period to the physics timestep must be an integer, else construction raises.
+
+Example:
+    >>> from sim import Plant, PlantParams
+    >>> plant = Plant(PlantParams.for_variant("rigid"), control_dt=1e-3, seed=0)
+    >>> plant.apply(axial_force=1.0, rotation_torque=0.0)
+    >>> plant.step()
+    >>> plant.time
+    0.001
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from sim.mjcf import build_mjcf
+from sim.params import PlantParams
+
+_NOISE_BLOCK = 4096
+
+
+def substeps(control_dt: float, timestep: float) -> int:
+    """Physics steps per control step; raises ``ValueError`` unless the ratio is an integer."""
+    if not (math.isfinite(control_dt) and control_dt > 0):
+        raise ValueError(f"control_dt = {control_dt!r}: expected a finite period > 0 s")
+    ratio = control_dt / timestep
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        raise ValueError(
+            f"control_dt / timestep = {control_dt!r} / {timestep!r} = {ratio:.6g}: "
+            "expected a positive integer (the control period must be a whole number of "
+            "physics steps)"
+        )
+    return n
+
+
+class Encoder:
+    """Quantising, noisy position sensor for one axis (noise is added before the count, as
+    vibration is; the reading is a whole number of counts)."""
+
+    def __init__(self, resolution: float, noise_std: float, rng: np.random.Generator) -> None:
+        self.resolution = resolution
+        self.noise_std = noise_std
+        self._rng = rng
+        self._noise = np.zeros(0)
+        self._i = 0
+
+    def read(self, true_value: float) -> float:
+        if self.noise_std > 0.0:
+            if self._i >= len(self._noise):
+                self._noise = (self._rng.standard_normal(_NOISE_BLOCK) * self.noise_std).tolist()
+                self._i = 0
+            true_value += self._noise[self._i]
+            self._i += 1
+        q = self.resolution
+        if q > 0.0:
+            return round(true_value / q) * q
+        return true_value
+
+
+class Plant:
+    """The slave device in MuJoCo with named accessors and a seeded sensor model."""
+
+    def __init__(self, params: PlantParams, control_dt: float = 1e-3, seed: int = 0) -> None:
+        self.params = params
+        self.control_dt = control_dt
+        self.n_substeps = substeps(control_dt, params.timestep)
+        self.xml = build_mjcf(params)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        sid = lambda name: int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, name)])  # noqa: E731
+        self._s_x = sid("axial_pos")
+        self._s_xd = sid("axial_vel")
+        self._s_th = sid("rotation_pos")
+        self._s_thd = sid("rotation_vel")
+        self._s_tip = sid("tip_pos") if params.backlash is not None else -1
+        self._sensordata = self.data.sensordata
+        self._ctrl = self.data.ctrl
+        self._act = self.data.act
+        self._u_x_max = params.axial.force_limit
+        self._u_th_max = params.rotation_axis.force_limit
+        self.seed(seed)
+        self.reset()
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def seed(self, seed: int) -> None:
+        """Reseed the sensor noise (independent streams per axis)."""
+        ss = np.random.SeedSequence(seed)
+        ra, rr = (np.random.default_rng(s) for s in ss.spawn(2))
+        sp = self.params.sensor
+        self.axial_encoder = Encoder(sp.axial_resolution, sp.axial_noise_std, ra)
+        self.rotation_encoder = Encoder(sp.rotation_resolution, sp.rotation_noise_std, rr)
+
+    def reset(self) -> None:
+        """Back to rest at the origin, motors off, time zero."""
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)
+
+    # -- commands --------------------------------------------------------------------------
+    def apply(self, axial_force: float, rotation_torque: float) -> None:
+        """Command both motors (N, N m). Saturates at the actuator limits; non-finite -> 0."""
+        ux = axial_force if axial_force == axial_force else 0.0  # NaN guard without a call
+        ut = rotation_torque if rotation_torque == rotation_torque else 0.0
+        lim = self._u_x_max
+        self._ctrl[0] = lim if ux > lim else (-lim if ux < -lim else ux)
+        lim = self._u_th_max
+        self._ctrl[1] = lim if ut > lim else (-lim if ut < -lim else ut)
+
+    def step(self) -> None:
+        """Advance one control period."""
+        if self.n_substeps == 1:
+            mujoco.mj_step(self.model, self.data)
+        else:
+            mujoco.mj_step(self.model, self.data, self.n_substeps)
+
+    # -- named accessors (true state) ------------------------------------------------------
+    @property
+    def time(self) -> float:
+        return round(self.data.time, 12)
+
+    def carriage_position(self) -> float:
+        """Axial carriage position, m."""
+        return float(self._sensordata[self._s_x])
+
+    def carriage_velocity(self) -> float:
+        """Axial carriage velocity, m/s."""
+        return float(self._sensordata[self._s_xd])
+
+    def rotation_angle(self) -> float:
+        """Rotation of the catheter roller, rad."""
+        return float(self._sensordata[self._s_th])
+
+    def rotation_velocity(self) -> float:
+        """Rotation rate, rad/s."""
+        return float(self._sensordata[self._s_thd])
+
+    def tip_position(self) -> float | None:
+        """Catheter tip position (m) on the ``backlash`` variant; ``None`` where there is no tip."""
+        if self._s_tip < 0:
+            return None
+        return float(self._sensordata[self._s_tip])
+
+    def motor_forces(self) -> tuple[float, float]:
+        """Force/torque the motors deliver now (after the motor lag), N and N m."""
+        return float(self._act[0]), float(self._act[1])
+
+    # -- sensors (what the controller sees) ------------------------------------------------
+    def measure(self) -> tuple[float, float]:
+        """Encoder readings (axial m, rotation rad): quantised, noisy."""
+        sd = self._sensordata
+        return (
+            self.axial_encoder.read(sd[self._s_x].item()),
+            self.rotation_encoder.read(sd[self._s_th].item()),
+        )

@@ -1,0 +1,74 @@
+"""The tuner interface: every tuning period a tuner sees what the loop did and returns gains.
+
+The same object serves the lockstep runner, the Gymnasium env and the tuner process: it never
+touches a transport or a clock, it is handed observations.
+
+Example:
+    >>> from slave import BASE_GAINS
+    >>> t = make_tuner("fixed")
+    >>> t.reset({"axial": BASE_GAINS, "rotation": BASE_GAINS})["axial"].kp
+    1.2
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from slave import Gains
+
+
+@dataclass(frozen=True)
+class TuningObservation:
+    """What happened in the last tuning period (controller units: mm for the axial axis)."""
+
+    t: float
+    setpoint_mm: float
+    errors_mm: np.ndarray = field(repr=False)
+    gains: dict[str, Gains] = field(default_factory=dict)
+
+
+class Tuner(ABC):
+    """Chooses PID gains. ``reset`` gives the starting gains, ``update`` may change them."""
+
+    name = "tuner"
+
+    @abstractmethod
+    def reset(self, gains: dict[str, Gains], *, seed: int | None = None) -> dict[str, Gains]:
+        """Start of a run: return the gains to start with (per axis)."""
+
+    def update(self, obs: TuningObservation) -> dict[str, Gains] | None:
+        """End of a tuning period: return new gains per axis, or ``None`` to keep them."""
+        return None
+
+
+class FixedTuner(Tuner):
+    """Keeps the scenario's gains (the paper's base gains unless the scenario says otherwise)."""
+
+    name = "fixed"
+
+    def __init__(self, gains: dict[str, Gains] | None = None) -> None:
+        self._gains = gains
+
+    def reset(self, gains: dict[str, Gains], *, seed: int | None = None) -> dict[str, Gains]:
+        return dict(self._gains or gains)
+
+
+_REGISTRY: dict[str, type[Tuner]] = {"fixed": FixedTuner}
+
+
+def known_tuners() -> tuple[str, ...]:
+    return tuple(_REGISTRY)
+
+
+def make_tuner(name: str, **kwargs) -> Tuner:
+    """A tuner by name; an unknown name raises ``ValueError`` listing the known ones."""
+    try:
+        cls = _REGISTRY[name]
+    except KeyError:
+        raise ValueError(
+            f"tuner {name!r} is not known: expected one of {', '.join(_REGISTRY)}"
+        ) from None
+    return cls(**kwargs)
