@@ -219,6 +219,7 @@ def load_csv(path: Path, window_s: float | None = None) -> SetpointSource:
     if not path.is_file():
         raise SetpointError(f"setpoint file not found: {path}")
     times, pos, rot = [], [], []
+    header_allowed = True
     with path.open(newline="") as fh:
         for lineno, row in enumerate(csv.reader(fh), start=1):
             if not row or row[0].strip().startswith("#"):
@@ -226,9 +227,11 @@ def load_csv(path: Path, window_s: float | None = None) -> SetpointSource:
             try:
                 vals = [float(c) for c in row]
             except ValueError:
-                if lineno == 1:
-                    continue  # header
+                if header_allowed:
+                    header_allowed = False
+                    continue  # the header line
                 raise SetpointError(f"{path}:{lineno}: expected numbers, got {row!r}") from None
+            header_allowed = False
             if len(vals) not in (2, 3) or not all(math.isfinite(v) for v in vals):
                 raise SetpointError(
                     f"{path}:{lineno}: expected finite time_s, position_mm[, rotation_deg]"

@@ -12,11 +12,15 @@ from __future__ import annotations
 
 from sim.params import AxisParams, PlantParams
 
+#: Dry friction as a near-hard constraint: MuJoCo's default soft friction lets a carriage held
+#: by 0.1 N creep ~5 um in 2 s under half the breakaway force, five encoder counts.
+_HARD_FRICTION = 'solreffriction="0.002 1" solimpfriction="0.99 0.999 0.001"'
+
 
 def _joint_attrs(a: AxisParams) -> str:
     return (
         f'damping="{a.damping!r}" stiffness="{a.stiffness!r}" springref="0" '
-        f'frictionloss="{a.frictionloss!r}" armature="0"'
+        f'frictionloss="{a.frictionloss!r}" armature="0" {_HARD_FRICTION}'
     )
 
 
@@ -31,7 +35,7 @@ def build_mjcf(p: PlantParams) -> str:
         tip_body = f"""
     <body name="tip" pos="0.2 0 0">
       <joint name="tip_slide" type="slide" axis="1 0 0" damping="{b.tip_damping!r}"
-             frictionloss="{b.tip_frictionloss!r}" limited="false"/>
+             frictionloss="{b.tip_frictionloss!r}" limited="false" {_HARD_FRICTION}/>
       <inertial pos="0 0 0" mass="{b.tip_mass!r}" diaginertia="1e-6 1e-6 1e-6"/>
       <geom type="capsule" fromto="0 0 0 0.08 0 0" size="0.002" rgba="0.9 0.6 0.2 1"
             contype="0" conaffinity="0"/>

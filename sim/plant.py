@@ -76,13 +76,16 @@ class Plant:
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
-        sid = lambda name: int(m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, name)])  # noqa: E731
-        self._s_x = sid("axial_pos")
-        self._s_xd = sid("axial_vel")
-        self._s_th = sid("rotation_pos")
-        self._s_thd = sid("rotation_vel")
-        self._s_tip = sid("tip_pos") if params.backlash is not None else -1
-        self._sensordata = self.data.sensordata
+        # Read joint state from qpos/qvel: MuJoCo evaluates sensordata *before* integrating, so
+        # after mj_step it describes the previous step's state (an extra sample of delay).
+        jid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
+        self._q_x = int(m.jnt_qposadr[jid("axial")])
+        self._v_x = int(m.jnt_dofadr[jid("axial")])
+        self._q_th = int(m.jnt_qposadr[jid("rotation")])
+        self._v_th = int(m.jnt_dofadr[jid("rotation")])
+        self._q_tip = int(m.jnt_qposadr[jid("tip_slide")]) if params.backlash is not None else -1
+        self._qpos = self.data.qpos
+        self._qvel = self.data.qvel
         self._ctrl = self.data.ctrl
         self._act = self.data.act
         self._u_x_max = params.axial.force_limit
@@ -128,25 +131,25 @@ class Plant:
 
     def carriage_position(self) -> float:
         """Axial carriage position, m."""
-        return float(self._sensordata[self._s_x])
+        return float(self._qpos[self._q_x])
 
     def carriage_velocity(self) -> float:
         """Axial carriage velocity, m/s."""
-        return float(self._sensordata[self._s_xd])
+        return float(self._qvel[self._v_x])
 
     def rotation_angle(self) -> float:
         """Rotation of the catheter roller, rad."""
-        return float(self._sensordata[self._s_th])
+        return float(self._qpos[self._q_th])
 
     def rotation_velocity(self) -> float:
         """Rotation rate, rad/s."""
-        return float(self._sensordata[self._s_thd])
+        return float(self._qvel[self._v_th])
 
     def tip_position(self) -> float | None:
         """Catheter tip position (m) on the ``backlash`` variant; ``None`` where there is no tip."""
-        if self._s_tip < 0:
+        if self._q_tip < 0:
             return None
-        return float(self._sensordata[self._s_tip])
+        return float(self._qpos[self._q_tip])
 
     def motor_forces(self) -> tuple[float, float]:
         """Force/torque the motors deliver now (after the motor lag), N and N m."""
@@ -155,8 +158,8 @@ class Plant:
     # -- sensors (what the controller sees) ------------------------------------------------
     def measure(self) -> tuple[float, float]:
         """Encoder readings (axial m, rotation rad): quantised, noisy."""
-        sd = self._sensordata
+        q = self._qpos
         return (
-            self.axial_encoder.read(sd[self._s_x].item()),
-            self.rotation_encoder.read(sd[self._s_th].item()),
+            self.axial_encoder.read(q[self._q_x].item()),
+            self.rotation_encoder.read(q[self._q_th].item()),
         )
