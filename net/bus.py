@@ -1,0 +1,643 @@
+"""The transport abstraction: a :class:`Bus` to publish and subscribe bytes by key.
+
+Nodes (master, slave, tuner) only ever see a :class:`Bus`. Two implementations:
+
+- :class:`LocalBus`: in one process, synchronous: ``publish`` appends to every matching inbox.
+  The lockstep runner uses it on a virtual clock.
+- :class:`ZenohBus`: between processes over eclipse-zenoh 1.10 (peer, client or router mode,
+  explicit endpoints, multicast scouting off).
+
+A subscription returns an :class:`Inbox`. Transport callbacks only append to its thread-safe
+deque; the node calls :meth:`Inbox.drain` from its own loop with its own clock, which runs the
+pending messages through the inbox's :class:`~net.channel.Channel` (the impairment model,
+receiver side) and returns what has been delivered by ``now``.
+
+Liveliness (which nodes are up) is part of the interface too: :meth:`Bus.liveliness_token`
+declares "I am alive" on a key, :meth:`Bus.watch_liveliness` reports tokens appearing and
+disappearing.
+
+Example:
+    >>> from net.keys import Keys
+    >>> keys = Keys("doc")
+    >>> with LocalBus() as bus:
+    ...     inbox = bus.subscribe(keys.setpoint)
+    ...     bus.publish(keys.setpoint, b"hello")
+    ...     inbox.drain(now=0.0)
+    [b'hello']
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+import weakref
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+from net.channel import Channel
+from net.keys import check_key_expr, key_matches
+
+if TYPE_CHECKING:  # zenoh is imported lazily: the lockstep runner never loads it
+    import zenoh
+
+__all__ = [
+    "Bus",
+    "BusClosedError",
+    "Inbox",
+    "LivelinessToken",
+    "LivelinessWatch",
+    "LocalBus",
+    "ZenohBus",
+    "ZenohConfig",
+]
+
+_POLL_S = 0.005
+
+
+class BusClosedError(RuntimeError):
+    """An operation on a bus that has been closed."""
+
+
+class Inbox:
+    """The receive queue of one subscription.
+
+    ``push`` is the transport side (any thread; it only appends). ``drain`` is the node side
+    (one thread): it offers everything pushed so far to the channel at receiver time ``now``
+    and returns what the channel releases by ``now``. So a message's arrival time is the first
+    drain after it came in: quantised to the receiver's loop period, on the receiver's clock,
+    and identical in lockstep and realtime runs.
+
+    Example:
+        >>> from net.channel import Impairments
+        >>> inbox = Inbox("k", Channel(Impairments(delay_s=0.1), seed=0))
+        >>> inbox.push(b"a")
+        >>> inbox.drain(0.0), inbox.drain(0.1)
+        ([], [b'a'])
+    """
+
+    def __init__(
+        self,
+        key: str,
+        channel: Channel | None = None,
+        on_close: Callable[[Inbox], None] | None = None,
+    ) -> None:
+        self.key = key
+        self.channel = channel if channel is not None else Channel.passthrough()
+        self._queue: deque[bytes] = deque()
+        self._on_close = on_close
+        self.closed = False
+
+    def push(self, payload: bytes) -> None:
+        """Enqueue one received payload (transport side; thread-safe, O(1))."""
+        self._queue.append(payload)
+
+    def drain(self, now: float) -> list[bytes]:
+        """Everything delivered by receiver time ``now`` [s], oldest release first.
+
+        Example:
+            >>> inbox = Inbox("k")
+            >>> inbox.push(b"x"); inbox.drain(5.0), inbox.drain(6.0)
+            ([b'x'], [])
+        """
+        queue, channel = self._queue, self.channel
+        while queue:
+            channel.offer(queue.popleft(), now)
+        return channel.release(now)
+
+    def close(self) -> None:
+        """Stop receiving (undeclares the subscription); idempotent."""
+        if self.closed:
+            return
+        self.closed = True
+        if self._on_close is not None:
+            self._on_close(self)
+
+    def __repr__(self) -> str:
+        return f"Inbox({self.key!r}, queued={len(self._queue)}, {self.channel.stats()})"
+
+
+class LivelinessToken:
+    """A declared "I am alive" token; ``undeclare()`` (idempotent) or use as a context manager.
+
+    Example:
+        >>> with LocalBus() as bus, bus.liveliness_token("cathlab/d/slave/alive/s1"):
+        ...     pass
+    """
+
+    def __init__(self, key: str, undeclare: Callable[[], None]) -> None:
+        self.key = key
+        self._undeclare: Callable[[], None] | None = undeclare
+
+    def undeclare(self) -> None:
+        """Withdraw the token; watchers see it disappear."""
+        if self._undeclare is not None:
+            undeclare, self._undeclare = self._undeclare, None
+            undeclare()
+
+    def __enter__(self) -> LivelinessToken:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.undeclare()
+
+
+class LivelinessWatch:
+    """Liveliness changes of the tokens matching a key expression.
+
+    ``drain()`` returns ``(key, alive)`` events in arrival order and updates :attr:`alive`,
+    the set of keys currently alive.
+
+    Example:
+        >>> bus = LocalBus()
+        >>> watch = bus.watch_liveliness("cathlab/d/*/alive/*")
+        >>> token = bus.liveliness_token("cathlab/d/slave/alive/s1")
+        >>> watch.drain(), watch.alive
+        ([('cathlab/d/slave/alive/s1', True)], {'cathlab/d/slave/alive/s1'})
+        >>> bus.close()
+    """
+
+    def __init__(self, key: str, on_close: Callable[[LivelinessWatch], None] | None = None) -> None:
+        self.key = key
+        self.alive: set[str] = set()
+        self._queue: deque[tuple[str, bool]] = deque()
+        self._on_close = on_close
+        self.closed = False
+
+    def push(self, key: str, alive: bool) -> None:
+        """Enqueue one event (transport side; thread-safe)."""
+        self._queue.append((key, alive))
+
+    def drain(self) -> list[tuple[str, bool]]:
+        """Events since the last drain, oldest first."""
+        out = []
+        while self._queue:
+            key, alive = self._queue.popleft()
+            if alive:
+                self.alive.add(key)
+            else:
+                self.alive.discard(key)
+            out.append((key, alive))
+        return out
+
+    def close(self) -> None:
+        """Stop watching; idempotent."""
+        if not self.closed:
+            self.closed = True
+            if self._on_close is not None:
+                self._on_close(self)
+
+
+class Bus(ABC):
+    """Publish / subscribe bytes by key expression. Close it (or use ``with``).
+
+    Example:
+        >>> def ping(bus: Bus) -> list[bytes]:
+        ...     inbox = bus.subscribe("cathlab/d/master/setpoint")
+        ...     bus.publish("cathlab/d/master/setpoint", b"p")
+        ...     return inbox.drain(0.0)
+        >>> with LocalBus() as bus:
+        ...     ping(bus)
+        [b'p']
+    """
+
+    @abstractmethod
+    def publish(self, key: str, payload: bytes) -> None:
+        """Send ``payload`` on concrete key ``key``."""
+
+    @abstractmethod
+    def subscribe(self, key: str, channel: Channel | None = None) -> Inbox:
+        """Receive what is published on keys matching ``key`` through ``channel``
+        (``None``: a passthrough channel)."""
+
+    @abstractmethod
+    def wait_matching(self, key: str, timeout_s: float = 5.0) -> bool:
+        """Block until a subscriber matches ``key`` (True) or ``timeout_s`` passes (False)."""
+
+    @abstractmethod
+    def liveliness_token(self, key: str) -> LivelinessToken:
+        """Declare that this node is alive on ``key`` until the token or the bus is closed."""
+
+    @abstractmethod
+    def watch_liveliness(self, key: str) -> LivelinessWatch:
+        """Watch liveliness tokens matching ``key`` (already-alive ones are reported too)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release everything; idempotent."""
+
+    @property
+    @abstractmethod
+    def closed(self) -> bool:
+        """Whether :meth:`close` has been called."""
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def _check_open(self) -> None:
+        if self.closed:
+            raise BusClosedError(f"{type(self).__name__} is closed: open a new bus")
+
+
+class LocalBus(Bus):
+    """An in-process bus: ``publish`` synchronously appends to every matching inbox.
+
+    Subscriptions may use whole-chunk ``*`` / ``**`` wildcards; publish keys are concrete.
+
+    Example:
+        >>> bus = LocalBus()
+        >>> everything = bus.subscribe("cathlab/d/**")
+        >>> bus.publish("cathlab/d/slave/state", b"s")
+        >>> everything.drain(0.0)
+        [b's']
+        >>> bus.close()
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._inboxes: list[Inbox] = []
+        self._tokens: dict[int, str] = {}
+        self._watches: list[LivelinessWatch] = []
+        self._next_token = 0
+        self._closed = False
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` has been called."""
+        return self._closed
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """Append ``payload`` to every inbox whose key expression matches ``key``."""
+        self._check_open()
+        check_key_expr(key, wildcards=False)
+        with self._lock:
+            targets = [i for i in self._inboxes if key_matches(i.key, key)]
+        for inbox in targets:
+            inbox.push(payload)
+
+    def subscribe(self, key: str, channel: Channel | None = None) -> Inbox:
+        """A new inbox for ``key`` (may contain wildcards)."""
+        self._check_open()
+        check_key_expr(key)
+        inbox = Inbox(key, channel, on_close=self._remove_inbox)
+        with self._lock:
+            self._inboxes.append(inbox)
+        return inbox
+
+    def wait_matching(self, key: str, timeout_s: float = 5.0) -> bool:
+        """Whether an inbox matches ``key`` now (a local bus never needs to wait)."""
+        self._check_open()
+        with self._lock:
+            return any(key_matches(i.key, key) for i in self._inboxes)
+
+    def liveliness_token(self, key: str) -> LivelinessToken:
+        """Declare ``key`` alive; watchers matching it get ``(key, True)``."""
+        self._check_open()
+        check_key_expr(key, wildcards=False)
+        with self._lock:
+            token_id = self._next_token
+            self._next_token += 1
+            self._tokens[token_id] = key
+            watches = [w for w in self._watches if key_matches(w.key, key)]
+        for watch in watches:
+            watch.push(key, True)
+        return LivelinessToken(key, lambda: self._drop_token(token_id))
+
+    def watch_liveliness(self, key: str) -> LivelinessWatch:
+        """Watch tokens matching ``key``; currently alive ones are reported first."""
+        self._check_open()
+        check_key_expr(key)
+        watch = LivelinessWatch(key, on_close=self._remove_watch)
+        with self._lock:
+            self._watches.append(watch)
+            for alive in dict.fromkeys(self._tokens.values()):
+                if key_matches(key, alive):
+                    watch.push(alive, True)
+        return watch
+
+    def close(self) -> None:
+        """Drop every subscription and token; idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            inboxes, watches = list(self._inboxes), list(self._watches)
+            self._inboxes.clear()
+            self._watches.clear()
+            self._tokens.clear()
+        for inbox in inboxes:
+            inbox.closed = True
+        for watch in watches:
+            watch.closed = True
+
+    def _remove_inbox(self, inbox: Inbox) -> None:
+        with self._lock:
+            if inbox in self._inboxes:
+                self._inboxes.remove(inbox)
+
+    def _remove_watch(self, watch: LivelinessWatch) -> None:
+        with self._lock:
+            if watch in self._watches:
+                self._watches.remove(watch)
+
+    def _drop_token(self, token_id: int) -> None:
+        with self._lock:
+            key = self._tokens.pop(token_id, None)
+            if key is None or key in self._tokens.values():
+                return
+            watches = [w for w in self._watches if key_matches(w.key, key)]
+        for watch in watches:
+            watch.push(key, False)
+
+
+# --------------------------------------------------------------------------- Zenoh
+
+_MODES = ("peer", "client", "router")
+_CONGESTION = ("drop", "block")
+_ENDPOINT_RE = re.compile(r"[a-z][a-z0-9-]*/\S+")
+
+
+def _endpoints(name: str, value: Any) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, Sequence):
+        raise ValueError(
+            f"ZenohConfig.{name} = {value!r}: expected a list of endpoints like 'tcp/127.0.0.1:7447'"
+        )
+    for endpoint in value:
+        if not isinstance(endpoint, str) or not _ENDPOINT_RE.fullmatch(endpoint):
+            raise ValueError(
+                f"ZenohConfig.{name} entry {endpoint!r}: expected '<protocol>/<address>', "
+                "e.g. 'tcp/127.0.0.1:7447'"
+            )
+    return tuple(value)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ZenohConfig:
+    """How a :class:`ZenohBus` joins the network.
+
+    ``mode`` is ``"peer"``, ``"client"`` or ``"router"``. ``listen`` / ``connect`` are explicit
+    endpoint lists (empty ``listen`` = listen nowhere, unlike Zenoh's all-interfaces default);
+    ``router`` is an optional router endpoint added to ``connect``. Multicast scouting is off
+    unless ``multicast_scouting``. Opening waits up to ``connect_timeout_s`` for the endpoints,
+    then keeps retrying in the background (a node may start before its router). ``lease_s``
+    sets ``transport/link/tx/lease`` (how fast a hung peer is declared gone; 'Zenoh's default is
+    10 s). ``express`` sends each put without batching (lower latency). ``congestion_control`` is
+    ``"drop"`` (default: a control loop must never block on a congested link, a late setpoint is
+    worthless) or ``"block"`` (the publisher waits instead; nothing is lost to congestion, e.g.
+    for recordings and tests).
+
+    Example:
+        >>> cfg = ZenohConfig(mode="peer", listen=["tcp/127.0.0.1:7447"])
+        >>> import json; json.loads(cfg.to_zenoh().get_json("scouting/multicast/enabled"))
+        False
+    """
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    router: str | None = None
+    multicast_scouting: bool = False
+    lease_s: float | None = None
+    connect_timeout_s: float = 10.0
+    express: bool = True
+    congestion_control: str = "drop"
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.connect_timeout_s, (int, float)) and 0 <= self.connect_timeout_s <= 3600):
+            raise ValueError(
+                f"ZenohConfig.connect_timeout_s = {self.connect_timeout_s!r}: expected [0, 3600] s"
+            )
+        if self.congestion_control not in _CONGESTION:
+            raise ValueError(
+                f"ZenohConfig.congestion_control = {self.congestion_control!r}: expected 'drop' or 'block'"
+            )
+        if self.mode not in _MODES:
+            raise ValueError(
+                f"ZenohConfig.mode = {self.mode!r}: expected one of " + ", ".join(repr(m) for m in _MODES)
+            )
+        object.__setattr__(self, "listen", _endpoints("listen", self.listen))
+        object.__setattr__(self, "connect", _endpoints("connect", self.connect))
+        if self.router is not None:
+            _endpoints("router", [self.router])
+        if self.mode == "client" and not self.endpoints:
+            raise ValueError(
+                "ZenohConfig.connect = (): a client needs a router endpoint in `connect` or `router`"
+            )
+        if self.mode == "router" and not self.listen:
+            raise ValueError(
+                "ZenohConfig.listen = (): a router must listen on at least one endpoint, "
+                "e.g. listen=['tcp/127.0.0.1:7447']"
+            )
+        if self.lease_s is not None and not (
+            isinstance(self.lease_s, (int, float))
+            and not isinstance(self.lease_s, bool)
+            and 0.1 <= self.lease_s <= 3600
+        ):
+            raise ValueError(f"ZenohConfig.lease_s = {self.lease_s!r}: expected None or [0.1, 3600] s")
+
+    @property
+    def endpoints(self) -> tuple[str, ...]:
+        """Everything to connect to: ``connect`` plus ``router`` if set."""
+        return self.connect + ((self.router,) if self.router else ())
+
+    def to_zenoh(self) -> zenoh.Config:
+        """Build the ``zenoh.Config`` (via ``insert_json5``).
+
+        Example:
+            >>> ZenohConfig(connect=["tcp/127.0.0.1:7447"]).to_zenoh().get_json("mode")
+            '"peer"'
+        """
+        import zenoh
+
+        config = zenoh.Config()
+        config.insert_json5("mode", json.dumps(self.mode))
+        config.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        config.insert_json5("connect/endpoints", json.dumps(list(self.endpoints)))
+        config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+        if self.lease_s is not None:
+            config.insert_json5("transport/link/tx/lease", json.dumps(round(self.lease_s * 1e3)))
+        # Wait up to connect_timeout_s for the endpoints at open, then keep retrying in the
+        # background instead of failing: processes may start before their router, and a
+        # restarted router must be picked up again.
+        timeout_ms = round(self.connect_timeout_s * 1e3)
+        config.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms, "peer": timeout_ms}))
+        config.insert_json5("connect/exit_on_failure", json.dumps({"client": False, "peer": False}))
+        return config
+
+
+def _close_if_alive(ref: weakref.ref[ZenohBus]) -> None:
+    bus = ref()
+    if bus is not None:
+        bus.close()
+
+
+class ZenohBus(Bus):
+    """A bus over one eclipse-zenoh session.
+
+    Publishers are declared lazily per key and kept. Subscriber callbacks only copy the payload
+    into the inbox. Always close it (``with ZenohBus(cfg) as bus:``): a callback subscriber
+    otherwise keeps the interpreter alive. As a safety net the session is also closed when the
+    interpreter shuts down. Never fork a process after opening one (use ``spawn``).
+
+    Example:
+        >>> cfg = ZenohConfig(mode="peer")  # no endpoints: talks only to itself
+        >>> with ZenohBus(cfg) as bus:
+        ...     inbox = bus.subscribe("cathlab/doc/slave/state")
+        ...     bus.wait_matching("cathlab/doc/slave/state")
+        ...     bus.publish("cathlab/doc/slave/state", b"s")
+        ...     time.sleep(0.05)
+        ...     inbox.drain(0.0)
+        True
+        [b's']
+    """
+
+    def __init__(self, config: ZenohConfig) -> None:
+        import zenoh
+
+        if not isinstance(config, ZenohConfig):
+            raise TypeError(f"ZenohBus(config={config!r}): expected a ZenohConfig")
+        self._zenoh = zenoh
+        self.config = config
+        self._lock = threading.Lock()
+        self._closed = False
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: dict[int, Any] = {}
+        self._tokens: list[Any] = []
+        self._session = zenoh.open(config.to_zenoh())
+        # Zenoh runs Python callbacks on a non-daemon thread, which would block interpreter
+        # exit; closing the session first (before threads are joined) releases it.
+        register = getattr(threading, "_register_atexit", None)
+        if register is not None:
+            try:
+                register(_close_if_alive, weakref.ref(self))
+            except RuntimeError:  # interpreter already shutting down
+                pass
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` has been called."""
+        return self._closed
+
+    @property
+    def session(self) -> zenoh.Session:
+        """The underlying ``zenoh.Session`` (for diagnostics; prefer the Bus methods)."""
+        return self._session
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            with self._lock:
+                self._check_open()
+                publisher = self._publishers.get(key)
+                if publisher is None:
+                    check_key_expr(key, wildcards=False)
+                    congestion = self._zenoh.CongestionControl.DROP
+                    if self.config.congestion_control == "block":
+                        congestion = self._zenoh.CongestionControl.BLOCK
+                    publisher = self._session.declare_publisher(
+                        key, express=self.config.express, congestion_control=congestion
+                    )
+                    self._publishers[key] = publisher
+        return publisher
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """Put ``payload`` on ``key`` (publisher declared on first use)."""
+        self._check_open()
+        self._publisher(key).put(payload)
+
+    def subscribe(self, key: str, channel: Channel | None = None) -> Inbox:
+        """Declare a callback subscriber on ``key`` feeding a new inbox."""
+        self._check_open()
+        check_key_expr(key)
+        inbox = Inbox(key, channel, on_close=self._undeclare_inbox)
+        push = inbox.push
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            push(sample.payload.to_bytes())
+
+        with self._lock:
+            self._check_open()
+            self._subscribers[id(inbox)] = self._session.declare_subscriber(key, on_sample)
+        return inbox
+
+    def wait_matching(self, key: str, timeout_s: float = 5.0) -> bool:
+        """Poll ``publisher.matching_status.matching`` for ``key`` until True or timeout."""
+        publisher = self._publisher(key)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if publisher.matching_status.matching:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(_POLL_S)
+
+    def liveliness_token(self, key: str) -> LivelinessToken:
+        """Declare a Zenoh liveliness token on ``key``; undeclared at close at the latest."""
+        self._check_open()
+        check_key_expr(key, wildcards=False)
+        with self._lock:
+            token = self._session.liveliness().declare_token(key)
+            self._tokens.append(token)
+
+        def undeclare() -> None:
+            with self._lock:
+                if token in self._tokens:
+                    self._tokens.remove(token)
+            if not self._closed:
+                token.undeclare()
+
+        return LivelinessToken(key, undeclare)
+
+    def watch_liveliness(self, key: str) -> LivelinessWatch:
+        """Subscribe to liveliness changes on ``key`` (with history: current tokens too)."""
+        self._check_open()
+        check_key_expr(key)
+        watch = LivelinessWatch(key, on_close=self._undeclare_inbox)
+        put_kind = self._zenoh.SampleKind.PUT
+        push = watch.push
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            push(str(sample.key_expr), sample.kind == put_kind)
+
+        with self._lock:
+            self._check_open()
+            self._subscribers[id(watch)] = self._session.liveliness().declare_subscriber(
+                key, on_sample, history=True
+            )
+        return watch
+
+    def _undeclare_inbox(self, inbox: Inbox | LivelinessWatch) -> None:
+        with self._lock:
+            subscriber = self._subscribers.pop(id(inbox), None)
+        if subscriber is not None and not self._closed:
+            subscriber.undeclare()
+
+    def close(self) -> None:
+        """Undeclare everything and close the session; idempotent, never raises ZError."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            entities = [*self._tokens, *self._subscribers.values(), *self._publishers.values()]
+            self._tokens.clear()
+            self._subscribers.clear()
+            self._publishers.clear()
+        for entity in entities:
+            try:
+                entity.undeclare()
+            except self._zenoh.ZError:  # already gone with a dying session
+                pass
+        self._session.close()

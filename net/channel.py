@@ -1,0 +1,386 @@
+"""The network impairment model, applied at the receiver on the receiver's clock.
+
+A :class:`Channel` sits between a transport's inbox and the node that reads it. The transport
+hands each payload to :meth:`Channel.offer` with the receiver's current time; the node collects
+what the modelled network has delivered by then with :meth:`Channel.release`. Both buses use it,
+so the lockstep runner (virtual clock) and the realtime runner (monotonic clock) see one model.
+
+What happens to one offered message, in this order (names as in ``tc netem``):
+
+1. **Outage**: offered at a time inside a window ``[start, end)`` of ``outages`` → dropped.
+2. **Gilbert–Elliott loss**: a two-state Markov chain (starts *good*). The message is lost
+   with probability ``ge_loss_good`` / ``ge_loss_bad`` according to the current state, then the
+   state moves good→bad with ``ge_p_good_to_bad`` or bad→good with ``ge_p_bad_to_good``.
+   Stationary loss rate: ``(r*ge_loss_good + p*ge_loss_bad) / (p + r)`` with
+   ``p = ge_p_good_to_bad``, ``r = ge_p_bad_to_good``.
+3. **Bernoulli loss**: lost with probability ``loss`` (independent of 2).
+4. **Delay**: ``delay_s`` plus jitter drawn from ``jitter_dist``:
+   ``"uniform"``: ``delay ± jitter`` uniformly; ``"normal"``: ``N(delay, jitter)``;
+   ``"pareto"``: ``delay + jitter * Lomax(pareto_shape)`` (one-sided, heavy-tailed; ``delay_s``
+   is the floor, ``jitter_s`` the scale, mean extra delay ``jitter / (shape - 1)``).
+   Delays are clipped at 0: nothing arrives before it was sent.
+   Jitter alone reorders messages (per-message jitter, no head-of-line blocking).
+5. **Reorder** (netem semantics): with probability ``reorder`` the message bypasses the delay
+   queue (delay 0), so it overtakes messages still in flight. With ``delay_s == jitter_s == 0``
+   there is nothing to overtake and ``reorder`` has no effect.
+6. **Outage at arrival**: a release time inside an outage window → dropped.
+7. **Duplicate**: with probability ``duplicate`` a second copy is scheduled with its own
+   independently drawn delay (and reorder decision and arrival-outage check).
+
+Messages are released in release-time order, ties in offer order (stable).
+
+Example:
+    >>> ch = Channel(Impairments(delay_s=0.1), seed=0)
+    >>> ch.offer(b"a", now=0.0)
+    >>> ch.release(0.05), ch.release(0.1)
+    ([], [b'a'])
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import numpy as np
+
+__all__ = ["JITTER_DISTS", "Channel", "Impairments"]
+
+JITTER_DISTS: tuple[str, ...] = ("uniform", "normal", "pareto")
+MAX_DELAY_S = 10.0
+
+
+def _check_float(name: str, value: Any, lo: float, hi: float, unit: str = "") -> float:
+    suffix = f" {unit}" if unit else ""
+    expected = f"a finite float in [{lo:g}, {hi:g}]{suffix}"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        raise ValueError(f"Impairments.{name} = {value!r}: expected {expected}")
+    try:
+        out = float(value)
+    except (OverflowError, TypeError):
+        raise ValueError(f"Impairments.{name} = {value!r}: expected {expected}") from None
+    if not (math.isfinite(out) and lo <= out <= hi):
+        raise ValueError(f"Impairments.{name} = {value!r}: expected {expected}")
+    return out
+
+
+def _check_outages(value: Any) -> tuple[tuple[float, float], ...]:
+    expected = "a sequence of (start_s, end_s) pairs of finite floats with start < end"
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+        raise ValueError(f"Impairments.outages = {value!r}: expected {expected}")
+    out = []
+    for i, window in enumerate(value):
+        where = f"Impairments.outages[{i}] = {window!r}"
+        try:
+            start, end = window
+            start, end = float(start), float(end)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: expected {expected}") from None
+        if not (math.isfinite(start) and math.isfinite(end) and start < end):
+            raise ValueError(f"{where}: expected {expected}")
+        out.append((start, end))
+    return tuple(out)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Impairments:
+    """One direction's network impairment profile; validated at construction.
+
+    All probabilities are in ``[0, 1]``; ``delay_s`` and ``jitter_s`` in ``[0, 10]`` s;
+    ``pareto_shape`` in ``(1, 100]`` (finite mean). See the module docstring for semantics.
+
+    Example:
+        >>> Impairments(delay_s=0.1, jitter_s=0.01, loss=0.02).is_none
+        False
+        >>> Impairments(loss=1.5)
+        Traceback (most recent call last):
+        ...
+        ValueError: Impairments.loss = 1.5: expected a finite float in [0, 1]
+    """
+
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    jitter_dist: str = "uniform"
+    pareto_shape: float = 3.0
+    loss: float = 0.0
+    ge_p_good_to_bad: float = 0.0
+    ge_p_bad_to_good: float = 1.0
+    ge_loss_bad: float = 1.0
+    ge_loss_good: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    outages: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        def put(name: str, value: Any) -> None:
+            object.__setattr__(self, name, value)
+
+        put("delay_s", _check_float("delay_s", self.delay_s, 0.0, MAX_DELAY_S, "s"))
+        put("jitter_s", _check_float("jitter_s", self.jitter_s, 0.0, MAX_DELAY_S, "s"))
+        if self.jitter_dist not in JITTER_DISTS:
+            raise ValueError(
+                f"Impairments.jitter_dist = {self.jitter_dist!r}: expected one of "
+                + ", ".join(repr(d) for d in JITTER_DISTS)
+            )
+        shape = _check_float("pareto_shape", self.pareto_shape, 1.0, 100.0)
+        if shape <= 1.0:
+            raise ValueError(
+                f"Impairments.pareto_shape = {self.pareto_shape!r}: expected a finite float "
+                "in (1, 100] (the mean is infinite at 1)"
+            )
+        put("pareto_shape", shape)
+        for name in (
+            "loss",
+            "ge_p_good_to_bad",
+            "ge_p_bad_to_good",
+            "ge_loss_bad",
+            "ge_loss_good",
+            "duplicate",
+            "reorder",
+        ):
+            put(name, _check_float(name, getattr(self, name), 0.0, 1.0))
+        put("outages", _check_outages(self.outages))
+
+    @classmethod
+    def none(cls) -> Impairments:
+        """A perfect network.
+
+        Example:
+            >>> Impairments.none().is_none
+            True
+        """
+        return cls()
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any]) -> Impairments:
+        """Build from a scenario-file mapping; unknown keys are rejected by name.
+
+        Example:
+            >>> Impairments.from_mapping({"delay_s": 0.1, "outages": [[1, 2]]}).outages
+            ((1.0, 2.0),)
+            >>> Impairments.from_mapping({"delay": 0.1})
+            Traceback (most recent call last):
+            ...
+            ValueError: Impairments: unknown key(s) 'delay'; allowed: delay_s, jitter_s, \
+jitter_dist, pareto_shape, loss, ge_p_good_to_bad, ge_p_bad_to_good, ge_loss_bad, \
+ge_loss_good, duplicate, reorder, outages
+        """
+        if not isinstance(mapping, Mapping):
+            raise ValueError(f"Impairments: expected a mapping, got {mapping!r}")
+        allowed = [f.name for f in fields(cls)]
+        unknown = [k for k in mapping if k not in allowed]
+        if unknown:
+            raise ValueError(
+                "Impairments: unknown key(s) "
+                + ", ".join(repr(k) for k in unknown)
+                + "; allowed: "
+                + ", ".join(allowed)
+            )
+        return cls(**mapping)
+
+    def to_mapping(self) -> dict[str, Any]:
+        """Plain-data form (lists for outages), inverse of :meth:`from_mapping`.
+
+        Example:
+            >>> m = Impairments(delay_s=0.1).to_mapping()
+            >>> Impairments.from_mapping(m) == Impairments(delay_s=0.1)
+            True
+        """
+        out = asdict(self)
+        out["outages"] = [list(w) for w in self.outages]
+        return out
+
+    @property
+    def ge_enabled(self) -> bool:
+        """Whether the Gilbert–Elliott chain can lose anything."""
+        return self.ge_loss_good > 0.0 or (self.ge_p_good_to_bad > 0.0 and self.ge_loss_bad > 0.0)
+
+    @property
+    def ge_stationary_loss(self) -> float:
+        """Long-run Gilbert–Elliott loss rate ``(r*k_good + p*k_bad) / (p + r)``.
+
+        Example:
+            >>> imp = Impairments(ge_p_good_to_bad=0.01, ge_p_bad_to_good=0.09)
+            >>> round(imp.ge_stationary_loss, 12)
+            0.1
+        """
+        p, r = self.ge_p_good_to_bad, self.ge_p_bad_to_good
+        if p + r == 0.0:  # never leaves the good state it starts in
+            return self.ge_loss_good
+        return (r * self.ge_loss_good + p * self.ge_loss_bad) / (p + r)
+
+    @property
+    def is_none(self) -> bool:
+        """Whether this profile changes nothing (the channel then takes its fast path)."""
+        return (
+            self.delay_s == 0.0
+            and self.jitter_s == 0.0
+            and self.loss == 0.0
+            and not self.ge_enabled
+            and self.duplicate == 0.0
+            and self.reorder == 0.0
+            and not self.outages
+        )
+
+
+class Channel:
+    """A seeded, deterministic impairment channel for one receiving inbox.
+
+    Same ``seed`` and same sequence of ``offer`` / ``release`` calls give the same output.
+    With :meth:`Impairments.none` it takes a fast path: ``release`` returns everything offered
+    so far, in offer order, whatever ``now`` is.
+
+    Counters: ``offered``, ``dropped_loss``, ``dropped_outage``, ``duplicated``, ``delivered``.
+
+    Example:
+        >>> ch = Channel(Impairments(loss=1.0), seed=1)
+        >>> ch.offer(b"x", 0.0); ch.release(1.0), ch.dropped_loss
+        ([], 1)
+    """
+
+    def __init__(self, impairments: Impairments | None = None, seed: int = 0) -> None:
+        if impairments is None:
+            impairments = Impairments.none()
+        if not isinstance(impairments, Impairments):
+            raise TypeError(
+                f"Channel(impairments={impairments!r}): expected an Impairments; build one "
+                "with Impairments(...) or Impairments.from_mapping(dict)"
+            )
+        self.impairments = impairments
+        self.seed = seed
+        self._rng = np.random.default_rng(seed)
+        self._passthrough = impairments.is_none
+        self._ready: list[bytes] = []
+        self._heap: list[tuple[float, int, bytes]] = []
+        self._order = 0
+        self._ge_bad = False
+        self.offered = 0
+        self.dropped_loss = 0
+        self.dropped_outage = 0
+        self.duplicated = 0
+        self.delivered = 0
+
+    @classmethod
+    def passthrough(cls) -> Channel:
+        """A channel that delivers everything immediately, in order.
+
+        Example:
+            >>> ch = Channel.passthrough()
+            >>> ch.offer(b"a", 0.0); ch.offer(b"b", 0.0); ch.release(0.0)
+            [b'a', b'b']
+        """
+        return cls(Impairments.none(), seed=0)
+
+    @property
+    def is_passthrough(self) -> bool:
+        """Whether this channel takes the zero-overhead path."""
+        return self._passthrough
+
+    @property
+    def pending(self) -> int:
+        """Messages scheduled but not yet released."""
+        return len(self._ready) + len(self._heap)
+
+    def stats(self) -> dict[str, int]:
+        """A snapshot of the counters (plus ``pending``).
+
+        Example:
+            >>> Channel.passthrough().stats()["offered"]
+            0
+        """
+        return {
+            "offered": self.offered,
+            "dropped_loss": self.dropped_loss,
+            "dropped_outage": self.dropped_outage,
+            "duplicated": self.duplicated,
+            "delivered": self.delivered,
+            "pending": self.pending,
+        }
+
+    def offer(self, payload: bytes, now: float) -> None:
+        """Hand one received message to the model at receiver time ``now`` [s].
+
+        Example:
+            >>> ch = Channel(Impairments(delay_s=0.5), seed=0)
+            >>> ch.offer(b"m", now=1.0); ch.pending
+            1
+        """
+        self.offered += 1
+        if self._passthrough:
+            self._ready.append(payload)
+            return
+        imp = self.impairments
+        if self._in_outage(now):
+            self.dropped_outage += 1
+            return
+        rng = self._rng
+        lost = False
+        if imp.ge_enabled:
+            if self._ge_bad:
+                lost = rng.random() < imp.ge_loss_bad
+                if rng.random() < imp.ge_p_bad_to_good:
+                    self._ge_bad = False
+            else:
+                lost = imp.ge_loss_good > 0.0 and rng.random() < imp.ge_loss_good
+                if rng.random() < imp.ge_p_good_to_bad:
+                    self._ge_bad = True
+        if imp.loss > 0.0 and rng.random() < imp.loss:
+            lost = True
+        if lost:
+            self.dropped_loss += 1
+            return
+        self._schedule(payload, now)
+        if imp.duplicate > 0.0 and rng.random() < imp.duplicate:
+            self.duplicated += 1
+            self._schedule(payload, now)
+
+    def release(self, now: float) -> list[bytes]:
+        """Messages whose release time is <= ``now``, in release-time order (stable).
+
+        Example:
+            >>> ch = Channel(Impairments(delay_s=0.1), seed=0)
+            >>> ch.offer(b"a", 0.0); ch.offer(b"b", 0.01)
+            >>> ch.release(0.105), ch.release(0.2)
+            ([b'a'], [b'b'])
+        """
+        if self._passthrough:
+            out = self._ready
+            self._ready = []
+            self.delivered += len(out)
+            return out
+        heap = self._heap
+        out = []
+        while heap and heap[0][0] <= now:
+            out.append(heapq.heappop(heap)[2])
+        self.delivered += len(out)
+        return out
+
+    def _schedule(self, payload: bytes, now: float) -> None:
+        imp = self.impairments
+        if imp.reorder > 0.0 and self._rng.random() < imp.reorder:
+            delay = 0.0
+        else:
+            delay = self._sample_delay()
+        at = now + delay
+        if self._in_outage(at):
+            self.dropped_outage += 1
+            return
+        heapq.heappush(self._heap, (at, self._order, payload))
+        self._order += 1
+
+    def _sample_delay(self) -> float:
+        imp = self.impairments
+        if imp.jitter_s == 0.0:
+            return imp.delay_s
+        if imp.jitter_dist == "uniform":
+            delay = imp.delay_s + self._rng.uniform(-imp.jitter_s, imp.jitter_s)
+        elif imp.jitter_dist == "normal":
+            delay = self._rng.normal(imp.delay_s, imp.jitter_s)
+        else:
+            delay = imp.delay_s + imp.jitter_s * self._rng.pareto(imp.pareto_shape)
+        return max(0.0, float(delay))
+
+    def _in_outage(self, t: float) -> bool:
+        return any(start <= t < end for start, end in self.impairments.outages)
