@@ -1,5 +1,32 @@
-"""Gain tuners behind one interface (fixed now; Ziegler-Nichols, fuzzy, optimal and DRL follow)."""
+"""Gain tuners behind one interface: fixed, Ziegler-Nichols, offline-optimal (fuzzy, DRL follow)."""
 
-from tuner.base import FixedTuner, Tuner, TuningObservation, known_tuners, make_tuner
+from tuner.base import FixedTuner, Tuner, TuningObservation, known_tuners, make_tuner, register
+from tuner.optimal import OptimalTuner
+from tuner.zn import ZieglerNicholsTuner
 
-__all__ = ["FixedTuner", "Tuner", "TuningObservation", "known_tuners", "make_tuner"]
+register(ZieglerNicholsTuner.name, ZieglerNicholsTuner)
+register(OptimalTuner.name, OptimalTuner)
+
+__all__ = [
+    "FixedTuner",
+    "OptimalTuner",
+    "Tuner",
+    "TuningObservation",
+    "ZieglerNicholsTuner",
+    "known_tuners",
+    "make_tuner",
+    "register",
+]
+
+
+def _register_envs() -> None:
+    """Register the Gymnasium envs (lazy entry points: tuner.env is imported by gym.make)."""
+    import gymnasium
+
+    for env_id, kwargs in (("cathlab/PidTuning-v0", {}),
+                           ("cathlab/PidTuningDiscrete-v0", {"discrete": True})):
+        if env_id not in gymnasium.registry:  # importing twice (or reloading) must not warn
+            gymnasium.register(id=env_id, entry_point="tuner.env:PidTuningEnv", kwargs=kwargs)
+
+
+_register_envs()

@@ -34,6 +34,8 @@ class Tuner(ABC):
     """Chooses PID gains. ``reset`` gives the starting gains, ``update`` may change them."""
 
     name = "tuner"
+    #: Tuning period this tuner needs (s); ``None`` uses the scenario's ``tuner.period_s``.
+    period_s: float | None = None
 
     @abstractmethod
     def reset(self, gains: dict[str, Gains], *, seed: int | None = None) -> dict[str, Gains]:
@@ -57,6 +59,15 @@ class FixedTuner(Tuner):
 
 
 _REGISTRY: dict[str, type[Tuner]] = {"fixed": FixedTuner}
+
+
+def register(name: str, cls: type[Tuner]) -> None:
+    """Make ``cls`` known to :func:`make_tuner` as ``name`` (a name is registered once)."""
+    if not (isinstance(cls, type) and issubclass(cls, Tuner)):
+        raise TypeError(f"register({name!r}, {cls!r}): expected a Tuner subclass")
+    if _REGISTRY.get(name, cls) is not cls:
+        raise ValueError(f"tuner name {name!r} is already registered to {_REGISTRY[name].__name__}")
+    _REGISTRY[name] = cls
 
 
 def known_tuners() -> tuple[str, ...]:

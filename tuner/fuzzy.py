@@ -451,3 +451,63 @@ def _three(name: str, value: float | Sequence[float]) -> tuple[float, float, flo
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise ValueError(f"{name} = {value!r}: expected one finite value or three (kp, ki, kd)")
     return vals  # type: ignore[return-value]
+
+
+class FuzzyTuner:
+    """The paper's fuzzy baseline as a :class:`tuner.base.Tuner`: every tuning period (default
+    10 ms, fast enough to track a 1 s setpoint hold) the 49-rule system maps the axial error and
+    its rate to gain corrections around the base gains.
+
+    Normalisation (documented choices): e_norm = 3 e / e_scale with e_scale = 0.1 mm (the
+    paper's mean setpoint), de_norm = 3 de / de_scale with de_scale = 1 mm/s; output scales
+    (dKp, dKi, dKd) = (0.3, 0.06, 0.3) at the universe edge: the first two as in the public
+    script the rule table comes from, dKd reduced from 3 so kd is not pinned to a bound of the
+    paper's [1e-2, 1.0]. The base gains are the scenario's, clipped into the tuning bounds.
+    The rotation axis keeps its gains.
+
+    Example:
+        >>> from slave import BASE_GAINS
+        >>> t = FuzzyTuner()
+        >>> t.reset({"axial": BASE_GAINS, "rotation": BASE_GAINS})["axial"].kp   # clipped to 1.0
+        1.0
+    """
+
+    name = "fuzzy"
+
+    def __init__(self, *, bounds: tuple[float, float] = (1e-2, 1.0), period_s: float = 0.01,
+                 e_scale_mm: float = 0.1, de_scale_mm_s: float = 1.0,
+                 scales: tuple[float, float, float] = (0.3, 0.06, 0.3)) -> None:
+        for name, v in (("period_s", period_s), ("e_scale_mm", e_scale_mm),
+                        ("de_scale_mm_s", de_scale_mm_s)):
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"fuzzy.{name} = {v!r}: expected a finite value > 0")
+        self.period_s = period_s
+        self.bounds = bounds
+        self.rule_base = FuzzyRuleBase(ke=3.0 / e_scale_mm, kde=3.0 / de_scale_mm_s,
+                                       scales=scales)
+        self._pid: FuzzyPidTuner | None = None
+        self._rotation = None
+
+    def reset(self, gains: dict, *, seed: int | None = None) -> dict:
+        from slave import Gains
+
+        base = gains["axial"]
+        self._pid = FuzzyPidTuner(base.as_tuple(), rule_base=self.rule_base,
+                                  kmin=self.bounds[0], kmax=self.bounds[1])
+        self._rotation = gains.get("rotation")
+        out = {"axial": Gains(*self._pid.gains)}
+        if self._rotation is not None:
+            out["rotation"] = self._rotation
+        return out
+
+    def update(self, obs) -> dict | None:
+        from slave import Gains
+
+        if self._pid is None:
+            raise RuntimeError("FuzzyTuner.update before reset")
+        errs = obs.errors_mm
+        if len(errs) == 0:
+            return None
+        e = float(errs[-1])
+        de = (float(errs[-1]) - float(errs[0])) / self.period_s if len(errs) > 1 else 0.0
+        return {"axial": Gains(*self._pid.update(e, de))}

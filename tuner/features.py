@@ -1,0 +1,274 @@
+"""What a tuner reads from one tuning window: the observation vector and the Eq. 8-9 reward.
+
+Pure functions of a window of axial errors (mm), shared by the Gymnasium env
+(:mod:`tuner.env`) and by live tuners, so that a tuner fed a
+:class:`~tuner.base.TuningObservation` computes exactly the observation the agent was trained on
+(:func:`features_from_observation`).
+
+Observation layout (``FEATURE_NAMES``; float32, finite, clipped to ``[-CLIP, CLIP]``). Errors
+are ``setpoint - carriage`` in mm, divided by ``scale_mm`` (default 0.1 mm, the paper's mean
+setpoint):
+
+====  ==================  ======================================================================
+idx   name                definition
+====  ==================  ======================================================================
+0     ``final``           error at the last sample of the window (signed)
+1     ``mean``            mean error (signed)
+2     ``rms``             RMS error
+3     ``max_abs``         largest |error|
+4     ``mid``             error at sample ``n // 2`` (signed)
+5     ``tail_drift``      least-squares slope of the error over the last 20 % of the window,
+                          times the tail's length: how much the fitted line changes across the
+                          tail (signed; per window, not per second, so it does not depend on
+                          the tuning period)
+6     ``overshoot``       overshoot as a fraction of the step into the window: the step is the
+                          first error sample, the overshoot the largest excursion of the error
+                          past zero against that sign; 0 when the step is below ``min_step_mm``
+                          (5 encoder counts, as in :mod:`master.metrics`). Not divided by scale.
+7     ``setpoint``        the window's setpoint (the one just tracked, not the next one, which a
+                          live tuner cannot know)
+8-10  ``kp, ki, kd``      each gain's log-position within the bounds mapped to ``[-1, 1]``:
+                          ``2 (ln g - ln lo) / (ln hi - ln lo) - 1``
+====  ==================  ======================================================================
+
+A non-finite feature (a diverged window) reads as ``+CLIP``, so the vector stays in its space.
+
+Reward (the paper's Eq. 8 with Eq. 9's kernel, ``e`` = |final error| in mm):
+
+    r = kappa(e, fastConv) + exp(-e^2 / (2 sigma^2))
+
+with Eq. 9's cases tested in this order (the printed order is ambiguous because the cases
+overlap; this is the order in which they are all reachable):
+
+    1. e < eps and fastConv  -> +5.0
+    2. e < eps               -> +1.0
+    3. e > 10 eps            -> -5.0
+    4. e > 1.5 eps           -> -1.5
+    5. else (eps <= e <= 1.5 eps) -> -1.0
+
+Choices where the paper is ambiguous, and why:
+
+* **Eq. 8 + Eq. 9.** Eq. 8 as printed uses Eq. 9's value as the Gaussian's width Sigma; read
+  literally it is undefined for the negative cases and pays +5 *less* than +1 (a wider Gaussian
+  has a lower peak). We read Eq. 9 as the reward's *kernel* (the paper: "the kernel space is
+  determined with Eq. 9") and Eq. 8 as a unit-peak Gaussian shaping term of the final error with
+  a fixed width ``sigma`` (the paper's hyperparameter sigma^2 that "defines the shape"). The two
+  are *added*: multiplying would make the penalties vanish for large errors (a -5 times a
+  near-zero Gaussian), so a worse error would be punished less. The sum is non-increasing in
+  ``e`` and fastConv is always worth +4 inside the band. The 1/(2 pi Sigma) normalisation is
+  dropped: with a fixed width it only rescales the shaping term.
+* **Sign.** Eq. 9 compares the signed ``x_req - x_t`` with positive thresholds, which would pay
+  +1 for any negative error; we use ``|e|``.
+* **fastConv** ("proxy on 80 % of time allocated"): the error entered the ``eps`` band within the
+  first ``fast_conv_fraction`` (0.8) of the window and stayed in it, i.e. every sample from index
+  ``floor(0.8 n)`` to the end has ``|e| < eps``.
+* **Defaults.** ``eps`` = 0.005 mm (between the paper's reported max 0.004 and RMS 0.007 mm);
+  ``sigma`` = 0.05 mm = 10 eps: flat (> 0.99) inside the eps band, where Eq. 9 already decides,
+  and still sloped across the -5 band (errors up to ~0.15 mm), which is where a bad initial gain
+  set starts.
+
+Example:
+    >>> import numpy as np
+    >>> from slave import GainBounds, Gains
+    >>> f = window_features(np.full(100, 0.01), 0.1, Gains(0.1, 0.1, 0.1), GainBounds(0.01, 1.0))
+    >>> f.shape, round(float(f[0]), 6), float(f[7]), float(f[8])
+    ((11,), 0.1, 1.0, 0.0)
+    >>> reward_kernel(0.001, epsilon_mm=0.005, fast_conv=True)
+    5.0
+    >>> r, kernel, fast = RewardParams().reward(np.full(100, 0.001))
+    >>> round(r, 4), kernel, fast
+    (5.9998, 5.0, True)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from slave import GainBounds, Gains
+from tuner.base import TuningObservation
+
+#: Names of the observation entries, in order.
+FEATURE_NAMES = (
+    "final", "mean", "rms", "max_abs", "mid", "tail_drift", "overshoot", "setpoint",
+    "kp", "ki", "kd",
+)
+N_FEATURES = len(FEATURE_NAMES)
+#: Every feature is clipped to [-CLIP, CLIP].
+CLIP = 10.0
+#: Default error normalisation (mm): the paper's mean setpoint.
+SCALE_MM = 0.1
+#: Fraction of the window at its end over which ``tail_drift`` is fitted.
+TAIL_FRACTION = 0.2
+#: Smallest step into a window for which an overshoot is defined (mm; 5 encoder counts).
+MIN_STEP_MM = 0.005
+
+
+def gain_positions(gains: Gains, bounds: GainBounds) -> tuple[float, float, float]:
+    """Each gain's log-position within ``bounds``, mapped to ``[-1, 1]`` (lo -> -1, hi -> +1)."""
+    if not bounds.lo > 0.0:
+        raise ValueError(f"gain bounds [{bounds.lo!r}, {bounds.hi!r}]: expected lo > 0 for a "
+                         "log-scale position")
+    llo = math.log(bounds.lo)
+    span = math.log(bounds.hi) - llo
+    return tuple(  # type: ignore[return-value]
+        2.0 * (math.log(g) - llo) / span - 1.0 if g > 0.0 else -CLIP for g in gains.as_tuple()
+    )
+
+
+def window_features(
+    errors_mm: np.ndarray,
+    setpoint_mm: float,
+    gains: Gains,
+    bounds: GainBounds,
+    *,
+    scale_mm: float = SCALE_MM,
+    min_step_mm: float = MIN_STEP_MM,
+) -> np.ndarray:
+    """The observation of one window (layout in the module docstring), a new float32 array.
+
+    Example:
+        >>> import numpy as np
+        >>> from slave import GainBounds, Gains
+        >>> e = np.linspace(0.1, 0.0, 1000)           # a 0.1 mm step decaying to zero
+        >>> f = window_features(e, 0.1, Gains(1.0, 0.01, 1.0), GainBounds(0.01, 1.0))
+        >>> [round(float(v), 3) for v in f[[0, 3, 6, 8, 9]]]
+        [0.0, 1.0, 0.0, 1.0, -1.0]
+    """
+    e = np.asarray(errors_mm, dtype=np.float64)
+    n = e.shape[0] if e.ndim == 1 else 0
+    if n < 2:
+        raise ValueError(f"errors_mm has shape {e.shape}: expected a 1-D window of >= 2 samples")
+    if not (math.isfinite(scale_mm) and scale_mm > 0.0):
+        raise ValueError(f"scale_mm = {scale_mm!r}: expected a finite scale > 0 mm")
+    with np.errstate(all="ignore"):
+        m = max(2, math.ceil(TAIL_FRACTION * n))
+        tail = e[n - m:]
+        u = np.arange(m, dtype=np.float64)
+        u -= u.mean()
+        # least-squares slope (mm per sample) times the tail's length: change across the tail
+        drift = float(np.dot(u, tail - tail.mean()) / np.dot(u, u)) * m
+        step = float(e[0])
+        if math.isfinite(step) and abs(step) > min_step_mm:
+            overshoot = max(0.0, float(np.max(-e * math.copysign(1.0, step)))) / abs(step)
+        elif math.isfinite(step):
+            overshoot = 0.0
+        else:
+            overshoot = math.nan
+        absmax = float(np.max(np.abs(e)))
+        rms = math.sqrt(float(np.dot(e, e)) / n) if math.isfinite(absmax) else math.nan
+        s = 1.0 / scale_mm
+        out = np.array(
+            [
+                e[-1] * s, float(np.mean(e)) * s, rms * s, absmax * s, e[n // 2] * s,
+                drift * s, overshoot, setpoint_mm * s, *gain_positions(gains, bounds),
+            ],
+            dtype=np.float64,
+        )
+    np.nan_to_num(out, copy=False, nan=CLIP, posinf=CLIP, neginf=-CLIP)
+    np.clip(out, -CLIP, CLIP, out=out)
+    return out.astype(np.float32)
+
+
+def features_from_observation(
+    obs: TuningObservation,
+    bounds: GainBounds,
+    *,
+    axis: str = "axial",
+    scale_mm: float = SCALE_MM,
+    min_step_mm: float = MIN_STEP_MM,
+) -> np.ndarray:
+    """:func:`window_features` of a live tuner's observation (the gains of ``axis``).
+
+    Example:
+        >>> import numpy as np
+        >>> from slave import GainBounds, Gains
+        >>> o = TuningObservation(t=1.0, setpoint_mm=0.1, errors_mm=np.zeros(10),
+        ...                       gains={"axial": Gains(0.1, 0.1, 0.1)})
+        >>> features_from_observation(o, GainBounds(0.01, 1.0)).shape
+        (11,)
+    """
+    try:
+        gains = obs.gains[axis]
+    except KeyError:
+        raise ValueError(f"observation has gains for {sorted(obs.gains)}: expected {axis!r}") from None
+    return window_features(obs.errors_mm, obs.setpoint_mm, gains, bounds, scale_mm=scale_mm,
+                           min_step_mm=min_step_mm)
+
+
+# -- reward (Eq. 8-9) ----------------------------------------------------------------------------
+def reward_kernel(final_error_mm: float, *, epsilon_mm: float, fast_conv: bool) -> float:
+    """Eq. 9's kernel value for a final error (its sign is ignored), cases in the stated order.
+
+    Example:
+        >>> [reward_kernel(e, epsilon_mm=0.005, fast_conv=False) for e in (0.001, 0.006, 0.01, 0.1)]
+        [1.0, -1.0, -1.5, -5.0]
+    """
+    e = abs(final_error_mm)
+    if not math.isfinite(e):
+        return -5.0
+    if e < epsilon_mm and fast_conv:
+        return 5.0
+    if e < epsilon_mm:
+        return 1.0
+    if e > 10.0 * epsilon_mm:
+        return -5.0
+    if e > 1.5 * epsilon_mm:
+        return -1.5
+    return -1.0
+
+
+def fast_converged(errors_mm: np.ndarray, *, epsilon_mm: float, fraction: float = 0.8) -> bool:
+    """True if ``|error| < epsilon`` on every sample from ``floor(fraction * n)`` to the end.
+
+    Example:
+        >>> import numpy as np
+        >>> e = np.r_[np.full(70, 1.0), np.zeros(30)]
+        >>> fast_converged(e, epsilon_mm=0.005), fast_converged(e, epsilon_mm=0.005, fraction=0.6)
+        (True, False)
+    """
+    e = np.asarray(errors_mm)
+    tail = e[int(math.floor(fraction * e.shape[0])):]
+    return bool(tail.size > 0 and np.all(np.abs(tail) < epsilon_mm))
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    """Parameters of the Eq. 8-9 reward (mm); validated at construction."""
+
+    epsilon_mm: float = 0.005
+    sigma_mm: float = 0.05
+    fast_conv_fraction: float = 0.8
+
+    def __post_init__(self) -> None:
+        for name, lo in (("epsilon_mm", 0.0), ("sigma_mm", 0.0)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
+                raise ValueError(f"{name} = {v!r}: expected a finite width > 0 mm")
+        f = self.fast_conv_fraction
+        if not (isinstance(f, (int, float)) and 0.0 <= f < 1.0):
+            raise ValueError(f"fast_conv_fraction = {f!r}: expected a fraction in [0, 1)")
+
+    def gaussian(self, final_error_mm: float) -> float:
+        """Eq. 8's shaping term: a unit-peak Gaussian of the final error."""
+        e = final_error_mm
+        if not math.isfinite(e):
+            return 0.0
+        return math.exp(-(e * e) / (2.0 * self.sigma_mm * self.sigma_mm))
+
+    def reward(self, errors_mm: np.ndarray) -> tuple[float, float, bool]:
+        """``(reward, kernel, fast_conv)`` of one window of errors (mm).
+
+        Example:
+            >>> import numpy as np
+            >>> r, k, fc = RewardParams().reward(np.full(10, 0.1))
+            >>> round(r, 4), k, fc
+            (-4.8647, -5.0, False)
+        """
+        e = float(abs(errors_mm[-1]))
+        fc = fast_converged(errors_mm, epsilon_mm=self.epsilon_mm,
+                            fraction=self.fast_conv_fraction)
+        k = reward_kernel(e, epsilon_mm=self.epsilon_mm, fast_conv=fc)
+        return k + self.gaussian(e), k, fc
