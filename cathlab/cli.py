@@ -83,12 +83,56 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from cathlab.lockstep import run_lockstep
+    if args.lockstep:
+        from cathlab.lockstep import run_lockstep
 
-    scenario = _load(args)
-    print(f"cathlab demo: {scenario.description or scenario.name} (lockstep, virtual time)")
-    result = run_lockstep(scenario, seed=args.seed)
-    print(format_table(result.summary()))
+        scenario = _load(args)
+        print(f"cathlab demo --lockstep: {scenario.description or scenario.name}")
+        print(format_table(run_lockstep(scenario, seed=args.seed).summary()))
+        return 0
+    import tempfile
+
+    from cathlab.demo import run_demo
+    from cathlab.processes import check_duration
+
+    check_duration(args.duration)
+    scenario = _load(args)  # validate before starting anything
+    net_args = []
+    for flag in ("delay_ms", "jitter_ms", "loss"):
+        v = getattr(args, flag)
+        if v is not None:
+            net_args += [f"--{flag.replace('_', '-')}", repr(v)]
+    if args.jitter_dist:
+        net_args += ["--jitter-dist", args.jitter_dist]
+    print(f"cathlab demo: router, slave, tuner and master as processes over Zenoh "
+          f"({scenario.name}, {args.duration:g} s, tuner {args.tuner or scenario.tuner.name}, "
+          f"delay {args.delay_ms or 0:g} ms, jitter {args.jitter_ms or 0:g} ms, "
+          f"loss {args.loss or 0:g}); Ctrl-C stops")
+    with tempfile.TemporaryDirectory(prefix="cathlab-demo-") as tmp:
+        results = run_demo(str(resolve_scenario(args.scenario)), overrides=args.set or [],
+                           net_args=net_args, tuner=args.tuner, duration=args.duration,
+                           workdir=Path(tmp), live=sys.stdout.isatty() or args.live)
+        errors = {c: (Path(tmp) / f"{c}.err").read_text()[-2000:] for c in results}
+    master, slave = results.get("master"), results.get("slave")
+    if not master or "final_error_mm" not in master:
+        print("cathlab: error: the demo did not complete; process logs:", file=sys.stderr)
+        for role, text in errors.items():
+            if text.strip():
+                print(f"--- {role}\n{text}", file=sys.stderr)
+        return 1
+    summary = {"scenario": scenario.name, "plant": scenario.plant.variant,
+               "tuner": (results.get("tuner") or {}).get("tuner", "?"), "seed": scenario.seed,
+               **master}
+    if slave:
+        summary["final_gains"] = {"axial": dict(zip(("kp", "ki", "kd"), slave["gains_axial"],
+                                                    strict=True))}
+    print(format_table(summary))
+    if slave:
+        print(f"link: setpoint latency p50 {slave['latency_ms_p50']:.1f} ms, "
+              f"p99 {slave['latency_ms_p99']:.1f} ms; loss {slave['setpoint_loss'] * 100:.1f} %; "
+              f"stale drops {slave['stale_drops']}; rejects {slave['rejects']}; "
+              f"slave deadline misses {slave['miss_rate'] * 100:.2f} % "
+              f"(lateness p99 {slave['lateness_us_p99']:.0f} us)")
     return 0
 
 
@@ -109,6 +153,38 @@ def cmd_params(args: argparse.Namespace) -> int:
     for key, value, unit, why in rows:
         print(f"{key.ljust(w)}  {value:<10.4g} {unit:8s} {why}")
     return 0
+
+
+def _process_scenario(args: argparse.Namespace, role: str) -> Scenario:
+    from cathlab.processes import check_duration, with_impairments
+
+    check_duration(args.duration)
+    return with_impairments(_load(args), args, role)
+
+
+def cmd_slave(args: argparse.Namespace) -> int:
+    from cathlab.processes import run_slave
+
+    return run_slave(_process_scenario(args, "slave"), args)
+
+
+def cmd_master(args: argparse.Namespace) -> int:
+    from cathlab.processes import run_master
+
+    return run_master(_process_scenario(args, "master"), args)
+
+
+def cmd_tuner(args: argparse.Namespace) -> int:
+    from cathlab.processes import run_tuner
+
+    return run_tuner(_process_scenario(args, "tuner"), args)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from cathlab.processes import check_duration, run_router
+
+    check_duration(args.duration)
+    return run_router(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -134,14 +210,51 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     r.set_defaults(func=cmd_run)
 
-    d = sub.add_parser("demo", help="the embedded default: the paper scenario, end to end")
+    d = sub.add_parser("demo", help="the embedded default: router, slave, tuner, master as "
+                       "processes over Zenoh")
     scenario_args(d, optional=True)
+    d.add_argument("--duration", type=float, default=20.0, metavar="S",
+                   help="how long the master runs (default 20 s)")
+    d.add_argument("--delay-ms", type=float, default=100.0,
+                   help="injected one-way delay, ms (default 100: the paper's network)")
+    d.add_argument("--jitter-ms", type=float, default=10.0, help="injected jitter, ms (default 10)")
+    d.add_argument("--jitter-dist", choices=("uniform", "normal", "pareto"))
+    d.add_argument("--loss", type=float, help="Bernoulli loss probability on received messages")
     d.add_argument("--tuner", choices=known_tuners(), help="tuner to use")
-    d.add_argument("--seed", type=int, help="seed (overrides the scenario's)")
+    d.add_argument("--seed", type=int, help="seed (lockstep only)")
+    d.add_argument("--lockstep", action="store_true",
+                   help="run the scenario in one process on a virtual clock instead")
+    d.add_argument("--live", action="store_true", help="live status line even when not a tty")
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=cmd_scenarios)
+
+    from cathlab.processes import add_network_args
+
+    for role, helptext, func in (
+        ("slave", "run the slave (PID loop around the MuJoCo plant) as a real-time process",
+         cmd_slave),
+        ("master", "run the master (setpoint source, operator metrics) as a process", cmd_master),
+        ("tuner", "run the tuner (publishes gains live) as a process", cmd_tuner),
+    ):
+        sp = sub.add_parser(role, help=helptext)
+        scenario_args(sp, optional=True)
+        add_network_args(sp, role)
+        sp.add_argument("--duration", type=float, metavar="S",
+                        help="stop after S seconds (master default: the scenario's length)")
+        if role in ("master", "tuner"):
+            sp.add_argument("--wait-slave", type=float, default=10.0, metavar="S",
+                            help="wait up to S seconds for a slave before starting (default 10)")
+        if role == "tuner":
+            sp.add_argument("--tuner", choices=known_tuners(), help="tuner (overrides tuner.name)")
+        sp.set_defaults(func=func)
+
+    ro = sub.add_parser("router", help="run a Zenoh router (from Python; no zenohd needed)")
+    ro.add_argument("--listen", action="append", metavar="ENDPOINT",
+                    help="endpoint to listen on (default tcp/127.0.0.1:7447)")
+    ro.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    ro.set_defaults(func=cmd_router)
 
     pa = sub.add_parser("params", help="print every plant parameter with its unit and rationale")
     scenario_args(pa, optional=True)

@@ -1,8 +1,15 @@
-"""The lockstep runner: master, slave and tuner in one process on a virtual clock.
+"""The lockstep runner: master, slave and tuner nodes in one process on a virtual clock.
 
-As fast as the CPU allows and deterministic for a seed: the same scenario and seed give
-bit-identical trajectories. Time advances one control tick at a time; the master samples its
-setpoint source at ``master.publish_hz`` and the tuner is consulted every ``tuner.period_s``.
+The same node objects as the real-time processes, talking over a :class:`net.LocalBus`, with
+the scenario's network impairments applied by per-direction :class:`net.Channel` models on the
+virtual clock. As fast as the CPU allows and deterministic for a seed: the same scenario and
+seed give bit-identical trajectories.
+
+Each control tick at virtual time t = k dt: the master steps (publishes a setpoint when due),
+the tuner steps (tunes at the end of each period), then the slave steps (drains its inboxes,
+ticks the control core, publishes state when due). The recorded error is the operator's:
+the setpoint the master wants at t minus the true carriage position after the tick, so network
+delay counts against the loop, as it would for a person watching.
 
 Example:
     >>> from cathlab.scenario import load_scenario_text
@@ -18,10 +25,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cathlab.scenario import Scenario
+from cathlab.scenario import DIRECTIONS, Scenario
 from master import RunMetrics, run_metrics
+from master.node import MasterNode
+from net import Channel, Keys, LocalBus
 from slave import SlaveCore
-from tuner import Tuner, TuningObservation, make_tuner
+from slave.node import SlaveNode
+from tuner import Tuner, make_tuner
+from tuner.node import TunerNode
 
 
 @dataclass
@@ -39,6 +50,7 @@ class RunResult:
     metrics: RunMetrics = field(repr=False)
     tip_metrics: RunMetrics | None = field(repr=False, default=None)
     gains_log: list = field(default_factory=list, repr=False)
+    link: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         """The JSON summary of ``cathlab run --json``."""
@@ -57,7 +69,17 @@ class RunResult:
             axis: dict(zip(("kp", "ki", "kd"), g.as_tuple(), strict=True))
             for axis, g in (self.gains_log[-1][1].items() if self.gains_log else [])
         }
+        out["link"] = self.link
         return out
+
+
+def channels(scenario: Scenario, seed: int) -> dict[str, Channel | None]:
+    """One seeded channel per direction (``None`` where the direction is unimpaired)."""
+    out: dict[str, Channel | None] = {}
+    for i, d in enumerate(DIRECTIONS):
+        imp = scenario.network.impairments(d)
+        out[d] = None if imp.is_none else Channel(imp, seed=seed * 4 + i + 1)
+    return out
 
 
 def run_lockstep(scenario: Scenario, *, tuner: Tuner | None = None, seed: int | None = None,
@@ -66,61 +88,62 @@ def run_lockstep(scenario: Scenario, *, tuner: Tuner | None = None, seed: int | 
     seed = scenario.seed if seed is None else seed
     source = scenario.source(seed)
     ctl = scenario.controller
-    core = SlaveCore.build(scenario.plant, ctl, seed=seed)
-    tuner = tuner or make_tuner(scenario.tuner.name)
     dt = ctl.dt
     n = int(round(scenario.duration(source) / dt))
     if n < 1:
         raise ValueError(f"duration {scenario.duration(source)!r} s is shorter than one tick")
+    tuner = tuner or make_tuner(scenario.tuner.name)
+    ch = channels(scenario, seed)
+    keys = Keys(scenario.network.domain)
+    bus = LocalBus()
+    core = SlaveCore.build(scenario.plant, ctl, seed=seed)
+    slave = SlaveNode(core, bus, keys, state_hz=scenario.network.state_hz,
+                      setpoint_channel=ch["master_to_slave"], gains_channel=ch["tuner_to_slave"])
+    tuner_node = TunerNode(tuner, bus, keys, initial={"axial": ctl.axial, "rotation": ctl.rotation},
+                           period_s=scenario.tuner.period_s, state_channel=ch["slave_to_tuner"],
+                           seed=seed)
+    master = MasterNode(source, bus, keys, publish_hz=scenario.master.publish_hz,
+                        state_channel=ch["slave_to_master"])
 
-    gains = tuner.reset({"axial": ctl.axial, "rotation": ctl.rotation}, seed=seed)
-    for axis, g in gains.items():
-        core.set_gains(axis, g)
-    gains_log = [(0.0, {a: core.pid(a).gains for a in ("axial", "rotation")})]
-
-    pub_every = max(1, int(round(1.0 / (scenario.master.publish_hz * dt))))
-    tune_every = max(1, int(round(scenario.tuner.period_s / dt)))
     t = (np.arange(n) + 1) * dt
     sp = np.empty(n)
     xs = np.empty(n)
     fs = np.empty(n)
-    has_tip = core.plant.tip_position() is not None
-    tips = np.empty(n) if has_tip else None
-    value = source.value
     plant = core.plant
-    pid = core.pid_axial
-    sx, sth = value(0.0)
-    core.set_setpoint(sx, sth)
-    tick = core.tick
+    has_tip = plant.tip_position() is not None
+    tips = np.empty(n) if has_tip else None
     carriage = plant.carriage_position
     tip_pos = plant.tip_position
-    start = 0
+    pid = core.pid_axial
+    gains_log = []
+    last_gains = None
+    m_step, t_step, s_step = master.step, tuner_node.step, slave.step
     for k in range(n):
-        if k % pub_every == 0:
-            sx, sth = value(k * dt)
-            core.sp_axial = sx
-            core.sp_rotation = sth
-        tick()
-        sp[k] = sx
+        now = k * dt
+        m_step(now)
+        t_step(now)
+        s_step(now)
+        sp[k] = master.current[0]
         xs[k] = carriage()
         fs[k] = pid._u
         if tips is not None:
             tips[k] = tip_pos()
-        if (k + 1) % tune_every == 0:
-            obs = TuningObservation(
-                t=float(t[k]), setpoint_mm=sx * 1e3,
-                errors_mm=(sp[start:k + 1] - xs[start:k + 1]) * 1e3,
-                gains={a: core.pid(a).gains for a in ("axial", "rotation")},
-            )
-            new = tuner.update(obs)
-            if new:
-                for axis, g in new.items():
-                    core.set_gains(axis, g)
-                gains_log.append((float(t[k]), {a: core.pid(a).gains for a in ("axial", "rotation")}))
-            start = k + 1
+        g = pid._g
+        if g is not last_gains:
+            last_gains = g
+            gains_log.append((float(t[k]), {a: core.pid(a).gains for a in ("axial", "rotation")}))
+    bus.close()
     windows = source.windows()
     metrics = run_metrics(t, sp, xs, windows)
     tip_metrics = run_metrics(t, sp, tips, windows) if tips is not None else None
+    lat = np.array(slave.latencies) if slave.latencies else np.zeros(1)
+    link = {
+        **slave.stats,
+        "setpoint_latency_ms_p50": float(np.percentile(lat, 50) * 1e3),
+        "setpoint_latency_ms_p99": float(np.percentile(lat, 99) * 1e3),
+        "setpoints_sent": master._seq,
+        "gains_sent": tuner_node.published,
+    }
     return RunResult(scenario=scenario, tuner=getattr(tuner, "name", type(tuner).__name__),
                      seed=seed, t=t, setpoint=sp, carriage=xs, tip=tips, force=fs,
-                     metrics=metrics, tip_metrics=tip_metrics, gains_log=gains_log)
+                     metrics=metrics, tip_metrics=tip_metrics, gains_log=gains_log, link=link)

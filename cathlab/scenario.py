@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from master.setpoints import SetpointError, SetpointSource, make_source
+from net import Impairments
 from sim import AxisParams, BacklashParams, PlantParams, SensorParams
 from sim.params import VARIANTS
 from slave import ControllerConfig, GainBounds, Gains
@@ -180,6 +181,41 @@ class MasterConfig:
     publish_hz: float = 100.0
 
 
+#: The four directions of the network, each with its own impairment profile.
+DIRECTIONS = ("master_to_slave", "slave_to_master", "tuner_to_slave", "slave_to_tuner")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Impairments per direction (applied at the receiver) and the slave's state rate."""
+
+    master_to_slave: Impairments = field(default_factory=Impairments)
+    slave_to_master: Impairments = field(default_factory=Impairments)
+    tuner_to_slave: Impairments = field(default_factory=Impairments)
+    slave_to_tuner: Impairments = field(default_factory=Impairments)
+    state_hz: float = 100.0
+    domain: str = "cathlab"
+
+    def impairments(self, direction: str) -> Impairments:
+        return getattr(self, direction)
+
+
+def _network(t: _Table) -> NetworkConfig:
+    state_hz = t.num("state_hz", 100.0, 0.1, 1000.0, "Hz")
+    domain = t.text("domain", "cathlab")
+    dirs = {}
+    for d in DIRECTIONS:
+        table = t.raw(d, {})
+        try:
+            dirs[d] = Impairments.from_mapping(table)
+        except (ValueError, TypeError) as exc:
+            msg = str(exc).replace("Impairments.", f"network.{d}.").replace(
+                "Impairments:", f"network.{d}:")
+            raise ScenarioError(msg) from None
+    t.done()
+    return NetworkConfig(state_hz=state_hz, domain=domain, **dirs)
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A validated scenario. ``raw`` keeps the TOML data so overrides can be re-validated."""
@@ -192,6 +228,7 @@ class Scenario:
     controller: ControllerConfig
     tuner: TunerConfig
     master: MasterConfig
+    network: NetworkConfig
     setpoints: dict
     raw: dict = field(repr=False, default_factory=dict)
     base_dir: Path | None = None
@@ -252,13 +289,14 @@ def load_scenario_data(data: Mapping[str, Any], base_dir: Path | None = None) ->
     mt = t.sub("master")
     master = MasterConfig(publish_hz=mt.num("publish_hz", 100.0, 0.1, 10000.0, "Hz"))
     mt.done()
+    network = _network(t.sub("network"))
     sp = t.raw("setpoints", {})
     if not isinstance(sp, Mapping):
         raise ScenarioError(f"setpoints = {sp!r}: expected a table")
     t.done()
     scenario = Scenario(name=name, description=description, seed=seed, duration_s=dur,
                         plant=plant, controller=controller, tuner=tuner, master=master,
-                        setpoints=dict(sp), raw=copy.deepcopy(dict(data)), base_dir=base_dir)
+                        network=network, setpoints=dict(sp), raw=copy.deepcopy(dict(data)), base_dir=base_dir)
     try:
         scenario.source()  # validates the setpoint table (and the file, if any)
     except SetpointError as exc:

@@ -1,0 +1,158 @@
+"""``cathlab demo``: router, slave, tuner and master as child processes over Zenoh on loopback.
+
+The launcher picks a free port and a unique key domain, starts ``cathlab router``, ``cathlab
+slave``, ``cathlab tuner`` and ``cathlab master`` as separate OS processes (``subprocess``:
+fork+exec, no Zenoh session is open in the launcher when it starts them), shows a live one-line
+status read from the bus, and when the master finishes (or on Ctrl-C / SIGTERM) stops the others
+with SIGTERM (SIGKILL after a grace period), collects the JSON line each prints and reports the
+run's metrics. No child is ever left behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cathlab.realtime import StopFlag
+from net import Keys, ProtocolError, State, ZenohBus, ZenohConfig, decode
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Child:
+    role: str
+    proc: subprocess.Popen
+    out: Path
+    err: Path
+
+    def result(self) -> dict | None:
+        """The last JSON line the child printed (its summary), if any."""
+        try:
+            lines = self.out.read_text().strip().splitlines()
+        except OSError:
+            return None
+        for line in reversed(lines):
+            try:
+                return json.loads(line)
+            except json.JSONDecodeError:
+                continue
+        return None
+
+
+@dataclass
+class Demo:
+    """Starts and stops the processes of one demo run."""
+
+    scenario: str
+    workdir: Path
+    overrides: list[str] = field(default_factory=list)
+    net_args: list[str] = field(default_factory=list)
+    tuner: str | None = None
+    duration: float = 20.0
+    port: int = field(default_factory=free_port)
+    domain: str = field(default_factory=lambda: f"demo{os.getpid()}")
+    children: list[Child] = field(default_factory=list)
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def _start(self, role: str, args: list[str]) -> Child:
+        out = self.workdir / f"{role}.out"
+        err = self.workdir / f"{role}.err"
+        cmd = [sys.executable, "-m", "cathlab", role, *args]
+        proc = subprocess.Popen(cmd, stdout=out.open("w"), stderr=err.open("w"),
+                                stdin=subprocess.DEVNULL, close_fds=True)
+        child = Child(role, proc, out, err)
+        self.children.append(child)
+        return child
+
+    def start(self) -> None:
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        common = ["--connect", self.endpoint, "--domain", self.domain]
+        sets = [a for o in self.overrides for a in ("--set", o)]
+        router = self._start("router", ["--listen", self.endpoint])
+        deadline = time.monotonic() + 30
+        while router.result() is None and router.proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)  # wait for its "up" line: clients then connect at once
+        self._start("slave", [self.scenario, *sets, *common, *self.net_args])
+        tuner = ["--tuner", self.tuner] if self.tuner else []
+        self._start("tuner", [self.scenario, *sets, *common, *tuner])
+        self._start("master", [self.scenario, *sets, *common, "--duration", str(self.duration)])
+
+    def child(self, role: str) -> Child:
+        return next(c for c in self.children if c.role == role)
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        """SIGTERM every child still running (router last), SIGKILL after ``grace_s``."""
+        order = ["master", "tuner", "slave", "router"]
+        for role in order:
+            for c in self.children:
+                if c.role == role and c.proc.poll() is None:
+                    c.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + grace_s
+            for c in self.children:
+                if c.role == role:
+                    try:
+                        c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                    except subprocess.TimeoutExpired:
+                        c.proc.kill()
+                        c.proc.wait(timeout=5)
+
+    def results(self) -> dict[str, dict | None]:
+        return {c.role: c.result() for c in self.children}
+
+
+def _status_line(st: State, lat_ms: float) -> str:
+    g = st.gains_axial
+    return (f"t={st.sim_t:7.2f}s  sp={(st.ex + st.x) * 1e3:7.4f}mm  x={st.x * 1e3:7.4f}mm  "
+            f"e={st.ex * 1e3:+.4f}mm  kp={g.kp:.3g} ki={g.ki:.3g} kd={g.kd:.3g}  "
+            f"state latency={lat_ms:5.1f}ms  stale={st.stale_drops} rejects={st.rejects}")
+
+
+def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner: str | None,
+             duration: float, workdir: Path, live: bool = True) -> dict[str, dict | None]:
+    """Run the multi-process demo; return each process' summary (``None`` if it printed none)."""
+    demo = Demo(scenario, workdir, overrides, net_args, tuner, duration)
+    stop = StopFlag()
+    demo.start()
+    try:
+        with ZenohBus(ZenohConfig(mode="client", connect=(demo.endpoint,))) as bus:
+            inbox = bus.subscribe(Keys(demo.domain).state)
+            master = demo.child("master").proc
+            last_print = 0.0
+            while not stop and master.poll() is None:
+                if any(c.proc.poll() is not None for c in demo.children if c.role != "master"):
+                    break  # a node died: stop the run, report what we have
+                time.sleep(0.01)
+                now = time.monotonic()
+                decoded = []
+                for p in inbox.drain(now):
+                    try:
+                        decoded.append(decode(p, State))
+                    except ProtocolError:
+                        continue
+                if decoded:
+                    # The freshest message of the batch bounds the one-way latency best.
+                    lat_ms = min(now - st.t for st in decoded) * 1e3
+                    if live and now - last_print > 0.2:
+                        last_print = now
+                        sys.stdout.write("\r" + _status_line(decoded[-1], lat_ms))
+                        sys.stdout.flush()
+            if live:
+                sys.stdout.write("\n")
+    finally:
+        demo.stop()
+    return demo.results()

@@ -1,0 +1,87 @@
+"""Real-time pacing for node processes: absolute deadlines on the monotonic clock.
+
+``Pacer`` never sleeps "one period" in a loop (drift accumulates): tick k is due at
+``t0 + k * period`` and the pacer sleeps until then. It records how late each wake-up was and
+counts deadline misses: a tick that finishes after the next period has begun.
+
+``StopFlag`` turns SIGINT and SIGTERM into a flag the loop polls, so every process ends its
+loop, closes its Zenoh session and flushes its outputs on either signal (Python as PID 1 ignores
+SIGTERM unless a handler is installed).
+
+Example:
+    >>> p = Pacer(period=0.001)
+    >>> for _ in range(5):
+    ...     now = p.wait()
+    ...     p.done()
+    >>> p.ticks
+    5
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+
+
+class StopFlag:
+    """Set by SIGINT / SIGTERM (installed on construction, in the main thread)."""
+
+    def __init__(self, install: bool = True) -> None:
+        self.stopped = False
+        self.signal: int | None = None
+        if install:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, self._handle)
+
+    def _handle(self, signum: int, _frame) -> None:
+        self.stopped = True
+        self.signal = signum
+
+    def __bool__(self) -> bool:
+        return self.stopped
+
+
+class Pacer:
+    """Absolute-deadline loop timing with lateness and miss statistics."""
+
+    def __init__(self, period: float, t0: float | None = None, clock=time.monotonic) -> None:
+        if not period > 0:
+            raise ValueError(f"period = {period!r}: expected > 0 s")
+        self.period = period
+        self.clock = clock
+        self.t0 = clock() if t0 is None else t0
+        self.ticks = 0
+        self.misses = 0
+        self._lateness: list[float] = []
+        self._due = self.t0
+
+    def wait(self) -> float:
+        """Sleep until the next tick is due; return the clock reading at wake-up."""
+        due = self.t0 + self.ticks * self.period
+        self._due = due
+        now = self.clock()
+        delay = due - now
+        if delay > 0:
+            time.sleep(delay)
+            now = self.clock()
+        self._lateness.append(now - due)
+        return now
+
+    def done(self) -> None:
+        """Mark the tick finished; a finish after the next tick's due time is a miss."""
+        self.ticks += 1
+        if self.clock() > self._due + self.period:
+            self.misses += 1
+
+    def stats(self) -> dict:
+        lat = np.array(self._lateness) if self._lateness else np.zeros(1)
+        return {
+            "ticks": self.ticks,
+            "deadline_misses": self.misses,
+            "miss_rate": self.misses / self.ticks if self.ticks else 0.0,
+            "lateness_us_p50": float(np.percentile(lat, 50) * 1e6),
+            "lateness_us_p99": float(np.percentile(lat, 99) * 1e6),
+            "lateness_us_max": float(lat.max() * 1e6),
+        }
