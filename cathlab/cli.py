@@ -35,7 +35,7 @@ def resolve_scenario(name: str) -> Path:
 
 def _load(args: argparse.Namespace) -> Scenario:
     scenario = load_scenario(resolve_scenario(args.scenario), overrides=args.set or None)
-    if getattr(args, "tuner", None):
+    if getattr(args, "tuner", None) and getattr(args, "tuner_override", True):
         scenario = scenario.with_overrides([f'tuner.name="{args.tuner}"'])
     return scenario
 
@@ -69,11 +69,18 @@ def format_table(summary: dict) -> str:
     return "\n".join(f"{k.ljust(w)}  {v}" for k, v in rows)
 
 
+def _tuner_for(args: argparse.Namespace, scenario: Scenario):
+    from cathlab.tuners import build_tuner
+
+    return build_tuner(scenario.tuner.name, scenario, gains_file=getattr(args, "gains", None),
+                       policy=getattr(args, "policy", None))
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from cathlab.lockstep import run_lockstep
 
     scenario = _load(args)
-    result = run_lockstep(scenario, seed=args.seed)
+    result = run_lockstep(scenario, tuner=_tuner_for(args, scenario), seed=args.seed)
     summary = result.summary()
     if args.json:
         print(json.dumps(summary))
@@ -133,6 +140,24 @@ def cmd_demo(args: argparse.Namespace) -> int:
               f"stale drops {slave['stale_drops']}; rejects {slave['rejects']}; "
               f"slave deadline misses {slave['miss_rate'] * 100:.2f} % "
               f"(lateness p99 {slave['lateness_us_p99']:.0f} us)")
+    return 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from cathlab.tuners import default_gains_path, save_gains, tune
+
+    scenario = _load(args)
+    name = args.tuner
+    print(f"tuning {scenario.name} with {name} ...", file=sys.stderr)
+    gains, details = tune(scenario, name, maxiter=args.maxiter, popsize=args.popsize,
+                          workers=args.workers)
+    out = Path(args.out) if args.out else default_gains_path(scenario, name)
+    save_gains(out, scenario, name, gains, details)
+    for axis, g in gains.items():
+        print(f"{axis:9s} kp={g.kp:.6g} ki={g.ki:.6g} kd={g.kd:.6g}")
+    for k, v in details.items():
+        print(f"{k:9s} {v:.6g}" if isinstance(v, float) else f"{k:9s} {v}")
+    print(f"saved {out}  (cathlab run {args.scenario} --tuner {name} uses it)")
     return 0
 
 
@@ -206,6 +231,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a scenario in lockstep and print its metrics (mm)")
     scenario_args(r)
     r.add_argument("--tuner", choices=known_tuners(), help="tuner to use (overrides tuner.name)")
+    r.add_argument("--gains", type=Path, metavar="FILE", help="run with gains saved by cathlab tune")
+    r.add_argument("--policy", type=Path, metavar="FILE", help="policy file for --tuner drl")
     r.add_argument("--seed", type=int, help="seed (overrides the scenario's)")
     r.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     r.set_defaults(func=cmd_run)
@@ -226,6 +253,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the scenario in one process on a virtual clock instead")
     d.add_argument("--live", action="store_true", help="live status line even when not a tty")
     d.set_defaults(func=cmd_demo)
+
+    tu = sub.add_parser("tune", help="tune the gains offline (zn, fuzzy, optimal) and save them")
+    scenario_args(tu)
+    tu.add_argument("--tuner", required=True, choices=("zn", "fuzzy", "optimal", "fixed"))
+    tu.add_argument("--out", metavar="FILE", help="gains file (default tuned/<scenario>.<tuner>.json)")
+    tu.add_argument("--maxiter", type=int, default=15, help="optimal: DE generations (default 15)")
+    tu.add_argument("--popsize", type=int, default=8, help="optimal: DE population factor (default 8)")
+    tu.add_argument("--workers", type=int, default=1, help="optimal: processes (default 1)")
+    tu.set_defaults(func=cmd_tune, tuner_override=False)
 
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=cmd_scenarios)

@@ -31,7 +31,7 @@ from master.node import MasterNode
 from net import Channel, Keys, LocalBus
 from slave import SlaveCore
 from slave.node import SlaveNode
-from tuner import Tuner, make_tuner
+from tuner import Tuner
 from tuner.node import TunerNode
 
 
@@ -92,7 +92,10 @@ def run_lockstep(scenario: Scenario, *, tuner: Tuner | None = None, seed: int | 
     n = int(round(scenario.duration(source) / dt))
     if n < 1:
         raise ValueError(f"duration {scenario.duration(source)!r} s is shorter than one tick")
-    tuner = tuner or make_tuner(scenario.tuner.name)
+    if tuner is None:
+        from cathlab.tuners import build_tuner
+
+        tuner = build_tuner(scenario.tuner.name, scenario)
     ch = channels(scenario, seed)
     keys = Keys(scenario.network.domain)
     bus = LocalBus()

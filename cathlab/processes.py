@@ -187,13 +187,14 @@ def run_master(scenario: Scenario, args: argparse.Namespace) -> int:
 
 # -- tuner ---------------------------------------------------------------------------------
 def run_tuner(scenario: Scenario, args: argparse.Namespace) -> int:
-    from tuner import make_tuner
+    from cathlab.tuners import build_tuner
     from tuner.node import TunerNode
 
     sender = args.sender or f"tuner-{os.getpid()}"
     stop = StopFlag()
     keys = _keys(scenario, args)
-    tuner = make_tuner(args.tuner or scenario.tuner.name)
+    tuner = build_tuner(args.tuner or scenario.tuner.name, scenario,
+                        gains_file=getattr(args, "gains", None), policy=getattr(args, "policy", None))
     ctl = scenario.controller
     with ZenohBus(zenoh_config(args)) as bus:
         token = bus.liveliness_token(keys.liveliness("tuner", sender))

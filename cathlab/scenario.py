@@ -27,9 +27,7 @@ from sim import AxisParams, BacklashParams, PlantParams, SensorParams
 from sim.params import VARIANTS
 from slave import ControllerConfig, GainBounds, Gains
 from slave.pid import BASE_GAINS
-
-#: Tuners known to the CLI (more arrive with the tuner issues).
-TUNERS = ("fixed",)
+from tuner import known_tuners
 
 
 class ScenarioError(ValueError):
@@ -167,7 +165,7 @@ class TunerConfig:
 
 
 def _tuner(t: _Table) -> TunerConfig:
-    name = t.text("name", "fixed", TUNERS)
+    name = t.text("name", "fixed", known_tuners())
     bounds = _bounds(t, 0.01, 1.0)
     period = t.num("period_s", 1.0, 0.0, 3600.0, "s", lo_open=True)
     t.done()

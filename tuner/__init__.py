@@ -1,14 +1,17 @@
 """Gain tuners behind one interface: fixed, Ziegler-Nichols, offline-optimal (fuzzy, DRL follow)."""
 
 from tuner.base import FixedTuner, Tuner, TuningObservation, known_tuners, make_tuner, register
+from tuner.fuzzy import FuzzyTuner
 from tuner.optimal import OptimalTuner
 from tuner.zn import ZieglerNicholsTuner
 
 register(ZieglerNicholsTuner.name, ZieglerNicholsTuner)
 register(OptimalTuner.name, OptimalTuner)
+register(FuzzyTuner.name, FuzzyTuner)
 
 __all__ = [
     "FixedTuner",
+    "FuzzyTuner",
     "OptimalTuner",
     "Tuner",
     "TuningObservation",

@@ -41,6 +41,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from tuner.base import Tuner
+
 #: Linguistic terms, in universe order; term ``TERMS[i]`` is centred at ``i - 3``.
 TERMS: tuple[str, ...] = ("NB", "NM", "NS", "ZO", "PS", "PM", "PB")
 _TERM_VALUE = {name: i - 3 for i, name in enumerate(TERMS)}
@@ -453,7 +455,7 @@ def _three(name: str, value: float | Sequence[float]) -> tuple[float, float, flo
     return vals  # type: ignore[return-value]
 
 
-class FuzzyTuner:
+class FuzzyTuner(Tuner):
     """The paper's fuzzy baseline as a :class:`tuner.base.Tuner`: every tuning period (default
     10 ms, fast enough to track a 1 s setpoint hold) the 49-rule system maps the axial error and
     its rate to gain corrections around the base gains.
