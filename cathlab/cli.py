@@ -279,6 +279,16 @@ def build_parser() -> argparse.ArgumentParser:
         add_network_args(sp, role)
         sp.add_argument("--duration", type=float, metavar="S",
                         help="stop after S seconds (master default: the scenario's length)")
+        if role == "slave":
+            sp.add_argument("--warmup", type=float, default=1.0, metavar="S",
+                            help="deadline statistics start after S seconds (default 1)")
+        if role == "master":
+            sp.add_argument("--input", choices=("scenario", "keyboard"), default="scenario",
+                            help="setpoints from the scenario, or from the arrow keys")
+            sp.add_argument("--step-mm", type=float, default=0.05,
+                            help="keyboard: mm per Up/Down press (default 0.05)")
+            sp.add_argument("--step-deg", type=float, default=5.0,
+                            help="keyboard: degrees per Left/Right press (default 5)")
         if role in ("master", "tuner"):
             sp.add_argument("--wait-slave", type=float, default=10.0, metavar="S",
                             help="wait up to S seconds for a slave before starting (default 10)")

@@ -21,7 +21,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
+import sys
 import time
 
 import numpy as np
@@ -114,10 +116,14 @@ def run_slave(scenario: Scenario, args: argparse.Namespace) -> int:
         pacer = Pacer(dt)
         status_every = int(round(1.0 / dt))
         end = None if args.duration is None else pacer.t0 + args.duration
+        warm_until = pacer.t0 + args.warmup if args.warmup > 0 else None
         while not stop:
             now = pacer.wait()
             if end is not None and now >= end:
                 break
+            if warm_until is not None and now >= warm_until:
+                pacer.reset_stats()  # deadline figures count from the end of the warm-up
+                warm_until = None
             node.step(now)
             if pacer.ticks % status_every == 0:
                 bus.publish(keys.status("slave"), node.status(now, 1.0 / dt))
@@ -139,14 +145,30 @@ def run_slave(scenario: Scenario, args: argparse.Namespace) -> int:
 
 # -- master --------------------------------------------------------------------------------
 def run_master(scenario: Scenario, args: argparse.Namespace) -> int:
-    from master import run_metrics
-    from master.node import MasterNode
-
     sender = args.sender or f"master-{os.getpid()}"
     stop = StopFlag()
     keys = _keys(scenario, args)
-    source = scenario.source()
-    duration = args.duration if args.duration is not None else scenario.duration(source)
+    keyboard = None
+    if getattr(args, "input", "scenario") == "keyboard":
+        from master.keyboard import KeyboardSource
+
+        source = keyboard = KeyboardSource(0, step_mm=args.step_mm, step_deg=args.step_deg)
+        duration = args.duration if args.duration is not None else math.inf
+        print("keyboard: Up/Down push/pull, Left/Right rotate, 0 zero, q quit", file=sys.stderr)
+    else:
+        source = scenario.source()
+        duration = args.duration if args.duration is not None else scenario.duration(source)
+    try:
+        return _master_loop(scenario, args, source, keyboard, duration, sender, stop, keys)
+    finally:
+        if keyboard is not None:
+            keyboard.restore()
+
+
+def _master_loop(scenario, args, source, keyboard, duration, sender, stop, keys) -> int:
+    from master import run_metrics
+    from master.node import MasterNode
+
     with ZenohBus(zenoh_config(args)) as bus:
         token = bus.liveliness_token(keys.liveliness("master", sender))
         if args.wait_slave > 0 and not bus.wait_matching(keys.setpoint, timeout_s=args.wait_slave):
@@ -157,11 +179,29 @@ def run_master(scenario: Scenario, args: argparse.Namespace) -> int:
                           publish_hz=scenario.master.publish_hz, t0=pacer.t0,
                           state_channel=_channel(scenario, "slave_to_master", scenario.seed),
                           record_states=True)
+        # Run a little past the end so the states of the last moments (sent before the end,
+        # still in flight) are in; the metrics only use samples up to `duration`.
+        grace = 0.3 + 2.0 * scenario.network.slave_to_master.delay_s
+        last_line = 0.0
         while not stop:
             now = pacer.wait()
-            if now - pacer.t0 >= duration:
+            if now - pacer.t0 >= duration + grace:
                 break
+            if keyboard is not None:
+                keyboard.poll(now - pacer.t0)
+                if keyboard.quit:
+                    duration = now - pacer.t0
+                    break
             node.step(now)
+            if keyboard is not None and now - last_line > 0.1:
+                last_line = now
+                st = node.last_state
+                x, th = node.current
+                actual = (f"actual {st.x * 1e3:8.4f} mm  error {st.ex * 1e3:+.4f} mm"
+                          if st else "waiting for the slave ...")
+                sys.stderr.write(f"\rtarget {x * 1e3:8.4f} mm {math.degrees(th):7.2f} deg  "
+                                 f"{actual}   ")
+                sys.stderr.flush()
             pacer.done()
         token.undeclare()
     states = node.state_log or []
@@ -173,10 +213,15 @@ def run_master(scenario: Scenario, args: argparse.Namespace) -> int:
         xs = np.array([s[1] for s in states])
         order = np.argsort(ts, kind="stable")
         ts, xs = ts[order], xs[order]
-        keep = ts > 0
+        keep = (ts > 0) & (ts <= duration + 1e-9)
         ts, xs = ts[keep], xs[keep]
         sp = np.array([source.value(t)[0] for t in ts])
-        wins = [w for w in source.windows() if w[1] <= (ts[-1] if len(ts) else 0) + 1e-9]
+        # Windows that ended by the last sample (within one state period).
+        last = ts[-1] if len(ts) else 0.0
+        windows = source.windows()
+        if keyboard is not None and (not windows or windows[-1][1] < duration):
+            windows.append((windows[-1][1] if windows else 0.0, duration))  # the last target
+        wins = [w for w in windows if w[1] <= last + 1.5 / scenario.network.state_hz]
         if len(ts) and wins:
             summary.update(run_metrics(ts, sp, xs, wins).summary())
         lat = np.array(node.state_latencies)

@@ -46,16 +46,20 @@ class StopFlag:
 class Pacer:
     """Absolute-deadline loop timing with lateness and miss statistics."""
 
-    def __init__(self, period: float, t0: float | None = None, clock=time.monotonic) -> None:
+    def __init__(self, period: float, t0: float | None = None, clock=time.monotonic,
+                 sleep=time.sleep) -> None:
         if not period > 0:
             raise ValueError(f"period = {period!r}: expected > 0 s")
         self.period = period
         self.clock = clock
+        self.sleep = sleep
         self.t0 = clock() if t0 is None else t0
         self.ticks = 0
         self.misses = 0
         self._lateness: list[float] = []
         self._due = self.t0
+        self._counted_from = 0
+        self._counted_since = self._last_done = self.t0
 
     def wait(self) -> float:
         """Sleep until the next tick is due; return the clock reading at wake-up."""
@@ -64,7 +68,7 @@ class Pacer:
         now = self.clock()
         delay = due - now
         if delay > 0:
-            time.sleep(delay)
+            self.sleep(delay)
             now = self.clock()
         self._lateness.append(now - due)
         return now
@@ -72,15 +76,25 @@ class Pacer:
     def done(self) -> None:
         """Mark the tick finished; a finish after the next tick's due time is a miss."""
         self.ticks += 1
-        if self.clock() > self._due + self.period:
+        self._last_done = now = self.clock()
+        if now > self._due + self.period:
             self.misses += 1
+
+    def reset_stats(self) -> None:
+        """Forget the lateness and misses so far (e.g. after a warm-up); ticks keep counting."""
+        self._lateness = []
+        self.misses = 0
+        self._counted_from = self.ticks
+        self._counted_since = self.clock()
 
     def stats(self) -> dict:
         lat = np.array(self._lateness) if self._lateness else np.zeros(1)
+        counted = self.ticks - self._counted_from
         return {
-            "ticks": self.ticks,
+            "ticks": counted,
             "deadline_misses": self.misses,
-            "miss_rate": self.misses / self.ticks if self.ticks else 0.0,
+            "miss_rate": self.misses / counted if counted else 0.0,
+            "rate_hz": counted / max(self._last_done - self._counted_since, 1e-9),
             "lateness_us_p50": float(np.percentile(lat, 50) * 1e6),
             "lateness_us_p99": float(np.percentile(lat, 99) * 1e6),
             "lateness_us_max": float(lat.max() * 1e6),

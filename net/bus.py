@@ -68,10 +68,12 @@ class Inbox:
     """The receive queue of one subscription.
 
     ``push`` is the transport side (any thread; it only appends). ``drain`` is the node side
-    (one thread): it offers everything pushed so far to the channel at receiver time ``now``
-    and returns what the channel releases by ``now``. So a message's arrival time is the first
-    drain after it came in: quantised to the receiver's loop period, on the receiver's clock,
-    and identical in lockstep and realtime runs.
+    (one thread): it offers everything pushed so far to the channel and returns what the
+    channel releases by receiver time ``now``. A message is offered at its arrival time when the
+    transport stamps one (``ZenohBus`` does, on the monotonic clock the real-time nodes run on),
+    else at the first drain after it came in (``LocalBus``: in lockstep that is the same tick).
+    So an injected delay is measured from the true arrival, not from the next loop tick.
+    ``wait`` blocks until something was pushed, for consumers that are not paced.
 
     Example:
         >>> from net.channel import Impairments
@@ -89,13 +91,20 @@ class Inbox:
     ) -> None:
         self.key = key
         self.channel = channel if channel is not None else Channel.passthrough()
-        self._queue: deque[bytes] = deque()
+        self._queue: deque[tuple[bytes, float | None]] = deque()
         self._on_close = on_close
+        self._event = threading.Event()
         self.closed = False
 
-    def push(self, payload: bytes) -> None:
-        """Enqueue one received payload (transport side; thread-safe, O(1))."""
-        self._queue.append(payload)
+    def push(self, payload: bytes, arrival: float | None = None) -> None:
+        """Enqueue one received payload (transport side; thread-safe, O(1)); ``arrival`` is the
+        receiver-clock time it came in, if the transport knows it."""
+        self._queue.append((payload, arrival))
+        self._event.set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until a payload was pushed since the last drain (or ``timeout`` s passed)."""
+        return self._event.wait(timeout)
 
     def drain(self, now: float) -> list[bytes]:
         """Everything delivered by receiver time ``now`` [s], oldest release first.
@@ -106,8 +115,10 @@ class Inbox:
             ([b'x'], [])
         """
         queue, channel = self._queue, self.channel
+        self._event.clear()
         while queue:
-            channel.offer(queue.popleft(), now)
+            payload, arrival = queue.popleft()
+            channel.offer(payload, now if arrival is None or arrival > now else arrival)
         return channel.release(now)
 
     def close(self) -> None:
@@ -564,9 +575,10 @@ class ZenohBus(Bus):
         check_key_expr(key)
         inbox = Inbox(key, channel, on_close=self._undeclare_inbox)
         push = inbox.push
+        clock = time.monotonic
 
         def on_sample(sample: zenoh.Sample) -> None:
-            push(sample.payload.to_bytes())
+            push(sample.payload.to_bytes(), clock())
 
         with self._lock:
             self._check_open()

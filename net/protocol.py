@@ -311,6 +311,21 @@ class Setpoint(_Message):
 
     @classmethod
     def _from_wire(cls, wire: Mapping[Any, Any]) -> Setpoint:
+        # Fast path for the 1 kHz case: exact wire types, all in range -> no re-validation.
+        # Anything else takes the validating constructor, which names what is wrong.
+        g = wire.get
+        x, th, seq, sender, t = g("x"), g("theta"), g("seq"), g("sender"), g("t")
+        if (type(x) is float and type(th) is float and type(seq) is int and type(t) is float
+                and type(sender) is str
+                and -SETPOINT_X_LIMIT_M <= x <= SETPOINT_X_LIMIT_M
+                and -SETPOINT_THETA_LIMIT_RAD <= th <= SETPOINT_THETA_LIMIT_RAD
+                and 0 <= seq <= MAX_UINT and 0 < len(sender) <= MAX_SENDER_LEN
+                and -math.inf < t < math.inf):
+            obj = object.__new__(cls)
+            for name, value in (("x", x), ("theta", th), ("seq", seq), ("sender", sender),
+                                ("t", t)):
+                object.__setattr__(obj, name, value)
+            return obj
         return cls(**_pick(wire, *_HEADER_KEYS, "x", "theta"))
 
 
@@ -486,6 +501,7 @@ Message = Setpoint | State | Gains | Status
 """Any decoded message."""
 
 _TYPES: dict[str, type[_Message]] = {cls.TYPE: cls for cls in (Setpoint, State, Gains, Status)}
+_KINDS = ", ".join(repr(k) for k in sorted(_TYPES))
 M = TypeVar("M", Setpoint, State, Gains, Status)
 
 
@@ -533,12 +549,11 @@ def decode(payload: bytes, expected: type[M] | None = None) -> M | Message:
     version = wire["v"]
     if isinstance(version, bool) or not isinstance(version, int) or version != PROTOCOL_VERSION:
         raise _fail("message.v", version, f"protocol version {PROTOCOL_VERSION}")
-    kinds = ", ".join(repr(k) for k in sorted(_TYPES))
     if "type" not in wire:
-        raise ProtocolError(f"message.type is missing: expected one of {kinds}")
+        raise ProtocolError(f"message.type is missing: expected one of {_KINDS}")
     kind = wire["type"]
     if not isinstance(kind, str) or kind not in _TYPES:
-        raise _fail("message.type", kind, f"one of {kinds}")
+        raise _fail("message.type", kind, f"one of {_KINDS}")
     if expected is not None and expected not in _TYPES.values():
         raise TypeError(f"decode(expected={expected!r}): expected one of {_TYPES} or None")
     if expected is not None and kind != expected.TYPE:

@@ -7,11 +7,11 @@ import subprocess
 import sys
 
 import pytest
-from conftest import SCENARIOS
 
 from cathlab.cli import build_parser, main
 from cathlab.lockstep import run_lockstep
 from cathlab.scenario import load_scenario
+from conftest import SCENARIOS
 
 SMALL = ["setpoints.count=8"]
 

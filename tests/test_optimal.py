@@ -6,10 +6,10 @@ import pickle
 
 import numpy as np
 import pytest
-from conftest import SCENARIOS
 
 from cathlab.lockstep import run_lockstep
 from cathlab.scenario import load_scenario
+from conftest import SCENARIOS
 from sim import PlantParams
 from slave import BASE_GAINS, ControllerConfig, GainBounds, GainError, Gains
 from tuner import FixedTuner, OptimalTuner, make_tuner

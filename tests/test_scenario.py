@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import pytest
-from conftest import SCENARIOS
 
 from cathlab.scenario import ScenarioError, load_scenario, load_scenario_text, parse_assignment
+from conftest import SCENARIOS
 
 
 @pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.stem)

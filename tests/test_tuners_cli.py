@@ -5,12 +5,12 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import SCENARIOS
 
 from cathlab.cli import main
 from cathlab.lockstep import run_lockstep
 from cathlab.scenario import ScenarioError, load_scenario
 from cathlab.tuners import build_tuner, load_gains, save_gains, tune
+from conftest import SCENARIOS
 from slave import Gains
 
 SMALL = ["setpoints.count=6"]

@@ -1,0 +1,53 @@
+"""Real-time pacing and the multi-process demo end to end."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import psutil
+import pytest
+
+from cathlab.realtime import Pacer
+from procs import ROOT
+
+
+def test_pacer_uses_absolute_deadlines_without_drift():
+    clock = [0.0]
+
+    def sleep(dt):
+        clock[0] += dt
+
+    p = Pacer(0.001, clock=lambda: clock[0], sleep=sleep)
+    wakes = []
+    for k in range(1000):
+        wakes.append(p.wait())
+        # a tick takes 0.4 ms; every tenth takes 1.9 ms: it misses, and so does the next one,
+        # which starts 0.9 ms late; the one after that is back on time
+        clock[0] += 0.0019 if k % 10 == 0 else 0.0004
+        p.done()
+    assert p.misses == 200
+    assert p.stats()["miss_rate"] == pytest.approx(0.2)
+    # deadlines stay on the grid t0 + k * period: the overruns cost misses, never drift
+    assert wakes[-1] == pytest.approx(0.999)
+    assert all(w == pytest.approx(k * 1e-3) for k, w in enumerate(wakes) if k % 10 not in (1, 2))
+
+
+def test_pacer_rejects_bad_period():
+    with pytest.raises(ValueError, match="period"):
+        Pacer(0.0)
+
+
+@pytest.mark.slow
+def test_demo_runs_end_to_end_and_leaves_no_process_behind():
+    before = {p.pid for p in psutil.process_iter()}
+    out = subprocess.run([sys.executable, "-m", "cathlab", "demo", "--duration", "4"],
+                         capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "final error (mm)" in out.stdout and "link: setpoint latency p50" in out.stdout
+    assert "processes over Zenoh" in out.stdout
+    time.sleep(0.5)
+    left = [p for p in psutil.process_iter(["pid", "cmdline"])
+            if p.pid not in before and "cathlab" in " ".join(p.info["cmdline"] or [])]
+    assert not left, left
