@@ -206,3 +206,23 @@ def test_every_process_exits_cleanly_on_signal(cluster, sig):
         assert p.stop(sig) == 0
         assert p.result()["signal"] == sig
     assert cluster.router.stop(sig) == 0
+
+
+def test_protocol_doc_client_works(cluster):
+    """The minimal client of docs/PROTOCOL.md, run as written against a real slave."""
+    import subprocess
+    import sys
+
+    doc = (ROOT / "docs" / "PROTOCOL.md").read_text()
+    code = doc.split("## A minimal client without cathlab")[1].split("```python")[1].split("```")[0]
+    code = code.replace("tcp/127.0.0.1:7447", cluster.endpoint).replace(
+        "cathlab/cathlab/", f"cathlab/{cluster.domain}/")
+    slave = cluster.start("slave", [PAPER])
+    with cluster.bus() as bus:
+        assert bus.wait_matching(cluster.keys().setpoint, timeout_s=30)  # slave is up
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    x = float(out.stdout.split("x = ")[1].split(" mm")[0])
+    assert 0.1 < x < 0.35  # the slave moved toward 0.2 mm
+    slave.stop()
+    assert slave.result()["setpoints_applied"] == 300
