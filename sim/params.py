@@ -6,9 +6,10 @@ The numbers are chosen so that the paper's controller numbers mean something on 
 * the PID works on the axial error in millimetres and outputs a force in newtons, so its gains
   are in the paper's units (kp in N/mm, ki in N/(mm s), kd in N s/mm before the 0.1 D-scale);
 * with those units the paper's base gains (kp, ki, kd) = (1.2, 1.0, 0.01) are stable on the rigid
-  plant but far from optimal (about 70 % overshoot on a step), the best fixed PID lies inside the
-  paper's gain bounds [1e-2, 1.0], and the Ziegler-Nichols gains (Ku ~ 2.4 N/mm, Pu ~ 0.63 s) are
-  near those bounds (kp ~ 1.45, ki ~ 4.6, kd ~ 1.15);
+  plant but far from optimal (about 70 % overshoot on a step), the best fixed PID within the
+  paper's gain bounds [1e-2, 1.0] sits at their upper edge for kp and kd (about (1.0, 0.11, 1.0)),
+  and the Ziegler-Nichols gains (Ku ~ 2.4 N/mm, Pu ~ 0.63 s) are near those bounds
+  (kp ~ 1.4, ki ~ 4.3, kd ~ 1.1);
 * the motor lag and the one-sample control delay give the loop a finite ultimate gain, which is
   what makes Ziegler-Nichols well defined.
 
