@@ -209,7 +209,21 @@ def cmd_router(args: argparse.Namespace) -> int:
     from cathlab.processes import check_duration, run_router
 
     check_duration(args.duration)
+    if getattr(args, "secure", None):
+        from cathlab.certs import run_secure_router
+
+        return run_secure_router(args)
     return run_router(args)
+
+
+def cmd_certs(args: argparse.Namespace) -> int:
+    from cathlab.certs import CertsError, main_certs
+
+    try:
+        print(main_certs(args.dir, force=args.force, dns=args.dns or (), ips=args.ip or ()))
+    except CertsError as exc:
+        raise ScenarioError(str(exc)) from None
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -300,7 +314,19 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--listen", action="append", metavar="ENDPOINT",
                     help="endpoint to listen on (default tcp/127.0.0.1:7447)")
     ro.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    ro.add_argument("--secure", metavar="DIR", help="TLS only (tls/ endpoints), mutual TLS, "
+                    "user/password and access control from DIR = `cathlab certs` OUT/router")
     ro.set_defaults(func=cmd_router)
+
+    ce = sub.add_parser("certs", help="make a local CA, router and per-role certificates and "
+                        "passwords for the secure profile")
+    ce.add_argument("dir", metavar="DIR", help="output folder (DIR/ca, DIR/router, DIR/<role>)")
+    ce.add_argument("--dns", action="append", metavar="NAME",
+                    help="another DNS name for the router certificate (repeatable)")
+    ce.add_argument("--ip", action="append", metavar="ADDR",
+                    help="another IP address for the router certificate (repeatable)")
+    ce.add_argument("--force", action="store_true", help="replace an existing CA and every key")
+    ce.set_defaults(func=cmd_certs)
 
     pa = sub.add_parser("params", help="print every plant parameter with its unit and rationale")
     scenario_args(pa, optional=True)

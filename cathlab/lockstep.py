@@ -100,7 +100,7 @@ def run_lockstep(scenario: Scenario, *, tuner: Tuner | None = None, seed: int | 
     keys = Keys(scenario.network.domain)
     bus = LocalBus()
     core = SlaveCore.build(scenario.plant, ctl, seed=seed)
-    slave = SlaveNode(core, bus, keys, state_hz=scenario.network.state_hz,
+    slave = SlaveNode(core, bus, keys, state_hz=scenario.network.state_hz, safety=scenario.safety,
                       setpoint_channel=ch["master_to_slave"], gains_channel=ch["tuner_to_slave"])
     tuner_node = TunerNode(tuner, bus, keys, initial={"axial": ctl.axial, "rotation": ctl.rotation},
                            period_s=scenario.tuner.period_s, state_channel=ch["slave_to_tuner"],

@@ -36,6 +36,10 @@ log = logging.getLogger("cathlab")
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
+#: Zenoh link lease (s): a hung peer's liveliness token disappears within about this long
+#: (Zenoh's default is 10 s; the slave must notice a dead tuner within 2 leases).
+LEASE_S = 1.0
+
 #: Which directions each role receives (and so models).
 RECEIVES = {
     "slave": ("master_to_slave", "tuner_to_slave"),
@@ -60,6 +64,9 @@ def add_network_args(p: argparse.ArgumentParser, role: str) -> None:
         g.add_argument("--jitter-ms", type=float, help="injected jitter, ms")
         g.add_argument("--jitter-dist", choices=("uniform", "normal", "pareto"))
         g.add_argument("--loss", type=float, help="Bernoulli loss probability [0, 1]")
+    from cathlab.certs import add_security_args
+
+    add_security_args(p)
 
 
 def impairment_overrides(args: argparse.Namespace, role: str) -> list[str]:
@@ -79,7 +86,10 @@ def impairment_overrides(args: argparse.Namespace, role: str) -> list[str]:
 
 def zenoh_config(args: argparse.Namespace) -> ZenohConfig:
     connect = tuple(args.connect or ([] if args.listen else [DEFAULT_ROUTER]))
-    return ZenohConfig(mode=args.mode, connect=connect, listen=tuple(args.listen or ()))
+    from cathlab.certs import security_config
+
+    return ZenohConfig(mode=args.mode, connect=connect, listen=tuple(args.listen or ()),
+                       security=security_config(args), lease_s=LEASE_S)
 
 
 def _channel(scenario: Scenario, direction: str, seed: int) -> Channel | None:
@@ -110,7 +120,9 @@ def run_slave(scenario: Scenario, args: argparse.Namespace) -> int:
     dt = scenario.controller.dt
     with ZenohBus(zenoh_config(args)) as bus:
         token = bus.liveliness_token(keys.liveliness("slave", sender))
+        watch = bus.watch_liveliness(keys.liveliness("tuner", "*"))
         node = SlaveNode(core, bus, keys, sender=sender, state_hz=scenario.network.state_hz,
+                         safety=scenario.safety, tuner_watch=watch,
                          setpoint_channel=_channel(scenario, "master_to_slave", seed),
                          gains_channel=_channel(scenario, "tuner_to_slave", seed))
         pacer = Pacer(dt)
@@ -133,7 +145,9 @@ def run_slave(scenario: Scenario, args: argparse.Namespace) -> int:
     _emit({
         "role": "slave", "id": sender, **node.stats, **pacer.stats(),
         "setpoint_loss": node.setpoint_loss(),
+        "latency_ms_p25": float(np.percentile(lat, 25) * 1e3),
         "latency_ms_p50": float(np.percentile(lat, 50) * 1e3),
+        "latency_ms_p75": float(np.percentile(lat, 75) * 1e3),
         "latency_ms_p99": float(np.percentile(lat, 99) * 1e3),
         "latency_ms_std": float(lat.std() * 1e3),
         "gains_source": node.gains_source,

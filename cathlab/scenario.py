@@ -27,6 +27,7 @@ from sim import AxisParams, BacklashParams, PlantParams, SensorParams
 from sim.params import VARIANTS
 from slave import ControllerConfig, GainBounds, Gains
 from slave.pid import BASE_GAINS
+from slave.safety import SafetyConfig
 from tuner import known_tuners
 
 
@@ -198,6 +199,23 @@ class NetworkConfig:
         return getattr(self, direction)
 
 
+def _safety(t: _Table, bounds: GainBounds) -> SafetyConfig:
+    d = SafetyConfig()
+    kw = {
+        "watchdog_s": t.num("watchdog_s", d.watchdog_s, 0.001, 3600, "s"),
+        "stop_after_s": t.num("stop_after_s", d.stop_after_s, 0, 3600, "s"),
+        "stop_ramp_s": t.num("stop_ramp_s", d.stop_ramp_s, 0, 60, "s"),
+        "position_limit_m": t.num("position_limit_m", d.position_limit_m, 1e-6, 10, "m"),
+        "velocity_limit_m_s": t.num("velocity_limit_m_s", d.velocity_limit_m_s, 1e-6, 100, "m/s"),
+        "max_gain_rate": t.num("max_gain_rate", d.max_gain_rate, 1.0, 1e9, "x/s"),
+        "tuner_timeout_s": t.num("tuner_timeout_s", d.tuner_timeout_s, 0.01, 3600, "s"),
+    }
+    if t.has("safe_gains"):
+        kw["safe_gains"] = _gains(t.sub("safe_gains"), BASE_GAINS, bounds)
+    t.done()
+    return SafetyConfig(**kw)
+
+
 def _network(t: _Table) -> NetworkConfig:
     state_hz = t.num("state_hz", 100.0, 0.1, 1000.0, "Hz")
     domain = t.text("domain", "cathlab")
@@ -227,6 +245,7 @@ class Scenario:
     tuner: TunerConfig
     master: MasterConfig
     network: NetworkConfig
+    safety: SafetyConfig
     setpoints: dict
     raw: dict = field(repr=False, default_factory=dict)
     base_dir: Path | None = None
@@ -288,13 +307,15 @@ def load_scenario_data(data: Mapping[str, Any], base_dir: Path | None = None) ->
     master = MasterConfig(publish_hz=mt.num("publish_hz", 100.0, 0.1, 10000.0, "Hz"))
     mt.done()
     network = _network(t.sub("network"))
+    safety = _safety(t.sub("safety"), controller.gain_bounds)
     sp = t.raw("setpoints", {})
     if not isinstance(sp, Mapping):
         raise ScenarioError(f"setpoints = {sp!r}: expected a table")
     t.done()
     scenario = Scenario(name=name, description=description, seed=seed, duration_s=dur,
                         plant=plant, controller=controller, tuner=tuner, master=master,
-                        network=network, setpoints=dict(sp), raw=copy.deepcopy(dict(data)), base_dir=base_dir)
+                        network=network, safety=safety, setpoints=dict(sp),
+                        raw=copy.deepcopy(dict(data)), base_dir=base_dir)
     try:
         scenario.source()  # validates the setpoint table (and the file, if any)
     except SetpointError as exc:

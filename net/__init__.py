@@ -32,9 +32,12 @@ from net.bus import (
 from net.channel import Channel, Impairments
 from net.keys import Keys, check_key_expr, key_matches
 from net.protocol import (
+    COMMANDS,
+    MODES,
     PROTOCOL_VERSION,
     ROLES,
     AxisGains,
+    Command,
     Gains,
     Message,
     ProtocolError,
@@ -45,12 +48,15 @@ from net.protocol import (
 )
 
 __all__ = [
+    "COMMANDS",
+    "MODES",
     "PROTOCOL_VERSION",
     "ROLES",
     "AxisGains",
     "Bus",
     "BusClosedError",
     "Channel",
+    "Command",
     "Gains",
     "Impairments",
     "Inbox",

@@ -46,6 +46,8 @@ from net.keys import check_key_expr, key_matches
 if TYPE_CHECKING:  # zenoh is imported lazily: the lockstep runner never loads it
     import zenoh
 
+    from net.security import SecurityConfig
+
 __all__ = [
     "Bus",
     "BusClosedError",
@@ -408,7 +410,8 @@ class ZenohConfig:
     10 s). ``express`` sends each put without batching (lower latency). ``congestion_control`` is
     ``"drop"`` (default: a control loop must never block on a congested link, a late setpoint is
     worthless) or ``"block"`` (the publisher waits instead; nothing is lost to congestion, e.g.
-    for recordings and tests).
+    for recordings and tests). ``security`` (a :class:`net.security.SecurityConfig`, default
+    none) adds TLS files, user/password and access-control rules.
 
     Example:
         >>> cfg = ZenohConfig(mode="peer", listen=["tcp/127.0.0.1:7447"])
@@ -425,6 +428,7 @@ class ZenohConfig:
     connect_timeout_s: float = 10.0
     express: bool = True
     congestion_control: str = "drop"
+    security: SecurityConfig | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.connect_timeout_s, (int, float)) and 0 <= self.connect_timeout_s <= 3600):
@@ -486,6 +490,8 @@ class ZenohConfig:
         timeout_ms = round(self.connect_timeout_s * 1e3)
         config.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms, "peer": timeout_ms}))
         config.insert_json5("connect/exit_on_failure", json.dumps({"client": False, "peer": False}))
+        if self.security is not None:
+            self.security.apply(config, self.mode)
         return config
 
 

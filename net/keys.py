@@ -70,6 +70,16 @@ class Keys:
         """Tuner → slave gain updates: ``cathlab/<domain>/tuner/gains``."""
         return f"{self.root}/tuner/gains"
 
+    def command(self, role: str) -> str:
+        """Operator commands (e-stop, reset) sent by ``role``: ``cathlab/<domain>/<role>/command``;
+        the slave listens on ``role="*"``.
+
+        Example:
+            >>> Keys("d").command("master")
+            'cathlab/d/master/command'
+        """
+        return f"{self.root}/{_role(role)}/command"
+
     def status(self, role: str) -> str:
         """Heartbeats of ``role``: ``cathlab/<domain>/<role>/status``; ``role="*"`` for all.
 

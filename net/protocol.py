@@ -43,7 +43,10 @@ __all__ = [
     "MAX_SENDER_LEN",
     "PROTOCOL_VERSION",
     "ROLES",
+    "COMMANDS",
+    "MODES",
     "AxisGains",
+    "Command",
     "Gains",
     "Message",
     "ProtocolError",
@@ -64,6 +67,11 @@ SETPOINT_X_LIMIT_M = 0.5
 SETPOINT_THETA_LIMIT_RAD = 4 * math.pi
 GAIN_MAX = 1e3
 ROLES: tuple[str, ...] = ("master", "slave", "tuner", "router")
+#: The slave's safety modes (State.mode): tracking, holding position after the setpoint
+#: watchdog fired, stopped (motors ramped off), and latched emergency stop.
+MODES: tuple[str, ...] = ("waiting", "running", "hold", "stopped", "estop")
+#: Operator commands (Command.command).
+COMMANDS: tuple[str, ...] = ("estop", "reset")
 AXES: tuple[str, ...] = ("axial", "rotation")
 _GAIN_NAMES = ("kp", "ki", "kd")
 _REPR_MAX = 60
@@ -376,9 +384,11 @@ class State(_Message):
     rejects: int
     sim_t: float
     tip_x: float | None = None
+    mode: str = "running"
 
     def __post_init__(self) -> None:
         self._check_header()
+        _set(self, "mode", _choice("State.mode", self.mode, MODES))
         for name, unit in _STATE_FLOATS.items():
             _set(self, name, _float(f"State.{name}", getattr(self, name), unit=unit))
         _set(self, "gains_axial", _axis_gains("State.gains.axial", self.gains_axial))
@@ -401,6 +411,7 @@ class State(_Message):
         body["sim_t"] = self.sim_t
         if self.tip_x is not None:
             body["tip_x"] = self.tip_x
+        body["mode"] = self.mode
         return body
 
     @classmethod
@@ -408,6 +419,7 @@ class State(_Message):
         kwargs = _pick(wire, *_HEADER_KEYS, *_STATE_FLOATS, "sp_seq", "stale_drops", "rejects")
         kwargs["sim_t"] = wire.get("sim_t", _MISSING)
         kwargs["tip_x"] = wire.get("tip_x")
+        kwargs["mode"] = wire.get("mode", "running")
         gains = _gains_map("State.gains", wire)
         kwargs["gains_axial"] = gains.get("axial", _MISSING)
         kwargs["gains_rotation"] = gains.get("rotation", _MISSING)
@@ -497,12 +509,45 @@ class Status(_Message):
         return cls(**_pick(wire, *_HEADER_KEYS, "role", "state", "rate_hz"), note=wire.get("note"))
 
 
-Message = Setpoint | State | Gains | Status
+@dataclass(frozen=True, kw_only=True)
+class Command(_Message):
+    """An operator command to the slave: ``"estop"`` (latched emergency stop: motors off at once)
+    or ``"reset"`` (clear a latched e-stop or fault); optional ``reason`` (<= 256 chars).
+
+    Example:
+        >>> Command(command="estop", reason="button", seq=1, sender="master", t=0.0).command
+        'estop'
+    """
+
+    TYPE: ClassVar[str] = "command"
+    command: str
+    reason: str | None = None
+
+    def __post_init__(self) -> None:
+        self._check_header()
+        _set(self, "command", _choice("Command.command", self.command, COMMANDS))
+        if self.reason is not None:
+            _set(self, "reason", _str("Command.reason", self.reason, MAX_NOTE_LEN, min_len=0))
+
+    def _body(self) -> dict[str, Any]:
+        body: dict[str, Any] = {"command": self.command}
+        if self.reason is not None:
+            body["reason"] = self.reason
+        return body
+
+    @classmethod
+    def _from_wire(cls, wire: Mapping[Any, Any]) -> Command:
+        return cls(**_pick(wire, *_HEADER_KEYS, "command"), reason=wire.get("reason"))
+
+
+Message = Setpoint | State | Gains | Status | Command
 """Any decoded message."""
 
-_TYPES: dict[str, type[_Message]] = {cls.TYPE: cls for cls in (Setpoint, State, Gains, Status)}
+_TYPES: dict[str, type[_Message]] = {
+    cls.TYPE: cls for cls in (Setpoint, State, Gains, Status, Command)
+}
 _KINDS = ", ".join(repr(k) for k in sorted(_TYPES))
-M = TypeVar("M", Setpoint, State, Gains, Status)
+M = TypeVar("M", Setpoint, State, Gains, Status, Command)
 
 
 # --------------------------------------------------------------------------- decoding

@@ -76,6 +76,8 @@ class SlaveCore:
         self.ticks = 0
         self._pending = (0.0, 0.0)
         self.last_measurement = (0.0, 0.0)
+        #: Multiplies the motor commands: 1 normally, ramped to 0 by a safety stop.
+        self.output_scale = 1.0
 
     @classmethod
     def build(
@@ -135,6 +137,10 @@ class SlaveCore:
         self.last_measurement = (x, th)
         ux = self.pid_axial.update(self.sp_axial, x)
         ut = self.pid_rotation.update(self.sp_rotation, th)
+        scale = self.output_scale
+        if scale != 1.0:
+            ux *= scale
+            ut *= scale
         if self.delay_ticks:
             px, pt = self._pending
             plant.apply(px, pt)

@@ -9,6 +9,11 @@ setpoint, apply valid gains bumplessly, tick the control core, and publish the s
 applied from the same sender; older (reordered or duplicated) ones are dropped and counted in
 ``stale_drops``. A new sender id (a restarted master) starts a new sequence.
 
+**Safety** (:mod:`slave.safety`): a setpoint watchdog (hold, then a controlled stop), soft
+position and velocity limits, e-stop / reset commands on ``cathlab/<d>/*/command``, a rate limit
+on gain changes, and a fallback gain set when the tuner is gone. The mode is reported in every
+State message.
+
 The node knows neither its transport nor its clock: the lockstep runner calls ``step`` with
 virtual time over a ``LocalBus``, the real-time process with the monotonic clock over Zenoh.
 
@@ -29,10 +34,11 @@ from __future__ import annotations
 import logging
 import math
 
-from net import Bus, Channel, Keys, ProtocolError, Setpoint, State, Status, decode
+from net import Bus, Channel, Command, Keys, LivelinessWatch, ProtocolError, Setpoint, State, Status, decode
 from net import Gains as GainsMsg
 from slave.core import SlaveCore
 from slave.pid import GainError, Gains
+from slave.safety import SafetyConfig, Supervisor
 
 log = logging.getLogger("cathlab.slave")
 
@@ -50,6 +56,8 @@ class SlaveNode:
         state_hz: float = 100.0,
         setpoint_channel: Channel | None = None,
         gains_channel: Channel | None = None,
+        safety: SafetyConfig | None = None,
+        tuner_watch: LivelinessWatch | None = None,
     ) -> None:
         if not (math.isfinite(state_hz) and 0 < state_hz <= core.plant.control_dt ** -1):
             raise ValueError(
@@ -62,6 +70,14 @@ class SlaveNode:
         self.state_every = max(1, int(round(1.0 / (state_hz * core.plant.control_dt))))
         self._sp_inbox = bus.subscribe(keys.setpoint, setpoint_channel)
         self._gains_inbox = bus.subscribe(keys.gains, gains_channel)
+        self._cmd_inbox = bus.subscribe(keys.command("*"))
+        self.supervisor = Supervisor(safety)
+        self._tuner_watch = tuner_watch
+        self._commanded = (0.0, 0.0)
+        self._mode = "waiting"
+        self._fallback = False
+        self._tuner_seen = False
+        self._good_gains = {a: core.pid(a).gains for a in ("axial", "rotation")}
         self._seq = 0
         self._last_sp: tuple[str, int] | None = None  # (sender, seq) of the applied setpoint
         self.last_setpoint: Setpoint | None = None
@@ -72,6 +88,8 @@ class SlaveNode:
             "rejects": 0,
             "gains_applied": 0,
             "gains_rejected": 0,
+            "commands": 0,
+            "fallbacks": 0,
         }
         #: One-way latency (receiver clock - sender clock, s) of each valid setpoint received.
         self.latencies: list[float] = []
@@ -97,11 +115,8 @@ class SlaveNode:
         if last is not None and last[0] == msg.sender and msg.seq <= last[1]:
             self.stats["stale_drops"] += 1
             return
-        try:
-            self.core.set_setpoint(msg.x, msg.theta)
-        except ValueError as exc:  # outside what the core accepts
-            self._reject("setpoint", exc)
-            return
+        self._commanded = (self.supervisor.clamp(msg.x), msg.theta)
+        self.supervisor.on_setpoint(now)
         self._last_sp = (msg.sender, msg.seq)
         self.last_setpoint = msg
         self.stats["setpoints_applied"] += 1
@@ -117,24 +132,67 @@ class SlaveNode:
         got = sum(n for _, _, n in self._rx.values())
         return 1.0 - got / sent if sent else 0.0
 
-    def _on_gains(self, payload: bytes) -> None:
+    def _on_gains(self, payload: bytes, now: float) -> None:
         try:
             msg = decode(payload, GainsMsg)
         except ProtocolError as exc:
             self.stats["gains_rejected"] += 1
             self._reject("gains", exc)
             return
+        core, sup = self.core, self.supervisor
+        sup.on_gains_seen(now)
+        new = {"axial": Gains(msg.axial.kp, msg.axial.ki, msg.axial.kd)}
+        if msg.rotation is not None:
+            r = msg.rotation
+            new["rotation"] = Gains(r.kp, r.ki, r.kd)
+        changed = {a: g for a, g in new.items() if g != core.pid(a).gains}
+        for axis in new.keys() - changed.keys():  # an unchanged set still starts the clock
+            sup.first_gains(f"{msg.sender}/{axis}", now)
         try:
-            self.core.set_gains("axial", Gains(msg.axial.kp, msg.axial.ki, msg.axial.kd))
-            if msg.rotation is not None:
-                r = msg.rotation
-                self.core.set_gains("rotation", Gains(r.kp, r.ki, r.kd))
-        except GainError as exc:
+            for g in changed.values():
+                core.pid_axial.bounds.check(g)
+            for axis, g in changed.items():
+                why = sup.gains_ok(core.pid(axis).gains, g, now, f"{msg.sender}/{axis}")
+                if why is not None:
+                    raise GainError(why)
+        except GainError as exc:  # refused: the last good gains stay in force
             self.stats["gains_rejected"] += 1
             self._reject(f"gains from {msg.source!r}", exc)
             return
+        for axis, g in changed.items():
+            core.set_gains(axis, g)
+            self._good_gains[axis] = g
+        self._fallback = False
         self.gains_source = msg.source
         self.stats["gains_applied"] += 1
+
+    def _on_command(self, payload: bytes, now: float) -> None:
+        try:
+            msg = decode(payload, Command)
+        except ProtocolError as exc:
+            self._reject("command", exc)
+            return
+        self.stats["commands"] += 1
+        log.warning("command %s from %s (%s)", msg.command, msg.sender, msg.reason or "-")
+        self.supervisor.on_command(msg.command, now, msg.reason or msg.sender,
+                                   position=self.core.last_measurement)
+
+    def _check_tuner(self, now: float) -> None:
+        sup = self.supervisor
+        watch = self._tuner_watch
+        if watch is not None:
+            watch.drain()
+            alive = bool(watch.alive)
+            self._tuner_seen = self._tuner_seen or alive
+            sup.tuner_alive = alive or not self._tuner_seen  # never seen: nothing was lost
+        if not self._fallback and sup.tuner_lost(now):
+            self._fallback = True
+            self.stats["fallbacks"] += 1
+            safe = sup.config.safe_gains
+            if safe is not None:
+                self.core.set_gains("axial", safe)
+            self.gains_source = "fallback"
+            log.warning("tuner lost: %s", "safe gains applied" if safe else "keeping last good gains")
 
     # -- the loop --------------------------------------------------------------------------
     def step(self, now: float) -> None:
@@ -142,8 +200,23 @@ class SlaveNode:
         for p in self._sp_inbox.drain(now):
             self._on_setpoint(p, now)
         for p in self._gains_inbox.drain(now):
-            self._on_gains(p)
+            self._on_gains(p, now)
+        for p in self._cmd_inbox.drain(now):
+            self._on_command(p, now)
         core = self.core
+        if core.ticks % 100 == 0:
+            self._check_tuner(now)
+        plant = core.plant
+        d = self.supervisor.update(now, x=core.last_measurement[0], v=plant.carriage_velocity(),
+                                   theta=core.last_measurement[1])
+        if d.mode != self._mode:
+            if d.mode == "running" and self._mode in ("stopped", "estop"):
+                core.pid_axial.reset()  # no windup carried over from the stop
+                core.pid_rotation.reset()
+            self._mode = d.mode
+        target = self._commanded if d.hold_at is None else d.hold_at
+        core.sp_axial, core.sp_rotation = target
+        core.output_scale = d.output_scale
         core.tick()
         if core.ticks % self.state_every == 0:
             self.bus.publish(self.keys.state, self.state(now).encode())
@@ -160,11 +233,11 @@ class SlaveNode:
             theta=plant.rotation_angle(), thetadot=plant.rotation_velocity(),
             ex=core.sp_axial - plant.carriage_position(),
             etheta=core.sp_rotation - plant.rotation_angle(),
-            ux=pa.output, utheta=pr.output,
+            ux=pa.output * core.output_scale, utheta=pr.output * core.output_scale,
             gains_axial=[ga.kp, ga.ki, ga.kd], gains_rotation=[gr.kp, gr.ki, gr.kd],
             sp_seq=self._last_sp[1] if self._last_sp else -1,
             stale_drops=self.stats["stale_drops"], rejects=self.stats["rejects"],
-            sim_t=plant.time, tip_x=plant.tip_position(),
+            sim_t=plant.time, tip_x=plant.tip_position(), mode=self._mode,
             seq=self._seq, sender=self.sender, t=now,
         )
 

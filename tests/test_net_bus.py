@@ -233,12 +233,13 @@ def test_zenoh_bus_in_one_session() -> None:
         inbox = bus.subscribe(keys.setpoint)
         delayed = bus.subscribe(keys.all, Channel(Impairments(delay_s=0.05), seed=0))
         assert bus.wait_matching(keys.setpoint, timeout_s=5.0)
+        t0 = time.monotonic()
         for i in range(20):
             bus.publish(keys.setpoint, bytes([i]))
         assert drain_until(inbox, 20) == [bytes([i]) for i in range(20)]
-        t0 = time.monotonic()
         got = drain_until(delayed, 20)
         assert got == [bytes([i]) for i in range(20)]
+        # the delay counts from arrival (stamped by the transport), not from the first drain
         assert time.monotonic() - t0 >= 0.05
         inbox.close()
         bus.publish(keys.setpoint, b"after")

@@ -190,7 +190,7 @@ DECODE_ERRORS = [
     (msgpack.packb([1, 2]), "message = [1, 2]: expected a msgpack map"),
     (msgpack.packb({"type": "setpoint"}), "message.v is missing: expected protocol version 1"),
     (msgpack.packb({"v": True, "type": "setpoint"}), "message.v = True: expected protocol"),
-    (msgpack.packb({"v": 1}), "message.type is missing: expected one of 'gains', 'setpoint'"),
+    (msgpack.packb({"v": 1}), "message.type is missing: expected one of 'command', 'gains', 'setpoint'"),
     (msgpack.packb({"v": 1, "type": "nope"}), "message.type = 'nope': expected one of"),
     (msgpack.packb({"v": 1, "type": "setpoint"}), "Setpoint.seq is missing: expected an int"),
     (

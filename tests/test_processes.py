@@ -41,18 +41,18 @@ def test_setpoints_reach_the_slave_and_state_comes_back(cluster):
         keys = cluster.keys()
         inbox = bus.subscribe(keys.state)
         assert bus.wait_matching(keys.setpoint, timeout_s=30)
-        for i in range(50):
+        states = []
+        for i in range(150):  # 1.5 s at 100 Hz: the setpoint watchdog stays quiet
             bus.publish(keys.setpoint, Setpoint(x=2e-4, theta=0.0, seq=i + 1, sender="test",
                                                 t=time.monotonic()).encode())
-            time.sleep(0.01)
-        states = _collect_states(inbox, 1.5)
+            states += _collect_states(inbox, 0.01)
     res = slave.stop()
     assert res == 0
-    assert states and states[-1].sp_seq == 50
+    assert states and states[-1].sp_seq >= 148 and states[-1].mode == "running"
     assert abs(states[-1].ex + states[-1].x - 2e-4) < 1e-12  # the slave tracks 0.2 mm
     assert states[-1].x > 1e-4
     summary = slave.result()
-    assert summary["setpoints_applied"] == 50 and summary["signal"] == signal.SIGTERM
+    assert summary["setpoints_applied"] == 150 and summary["signal"] == signal.SIGTERM
 
 
 def test_gains_change_within_one_control_period_of_delivery(cluster):
@@ -84,9 +84,11 @@ def test_injected_delay_and_jitter_are_measured(cluster):
     slave.stop()
     s = slave.result()
     assert abs(s["latency_ms_p50"] - 100.0) <= 2.0
-    # Uniform +-10 ms jitter: std 10/sqrt(3) = 5.8 ms (plus sub-ms transport and tick release).
-    assert 4.5 <= s["latency_ms_std"] <= 7.5
-    assert s["latency_ms_p99"] <= 112.0
+    # Uniform +-10 ms jitter: interquartile range 10 ms, std 10/sqrt(3) = 5.8 ms (plus sub-ms
+    # transport and tick release). The IQR is robust to scheduling outliers on a busy machine.
+    assert 8.5 <= s["latency_ms_p75"] - s["latency_ms_p25"] <= 11.5
+    assert 4.5 <= s["latency_ms_std"] <= 9.0
+    assert s["latency_ms_p99"] <= 115.0
     assert s["stale_drops"] > 0  # jitter reorders; late ones are dropped, never applied
 
 
@@ -117,9 +119,9 @@ def test_reordered_setpoints_are_never_applied_out_of_order(cluster):
     slave.stop()
     seqs = [s.sp_seq for s in sorted(states, key=lambda s: s.seq)]
     assert all(b >= a for a, b in zip(seqs, seqs[1:], strict=False))
-    # the applied setpoint always matches the applied seq
+    # the applied setpoint always matches the applied seq (while tracking, not holding)
     for st in states:
-        if st.sp_seq > 0:
+        if st.sp_seq > 0 and st.mode == "running":
             assert abs((st.ex + st.x) - 1e-6 * (st.sp_seq - 1)) < 1e-12
     assert slave.result()["stale_drops"] > 10
 

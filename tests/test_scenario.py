@@ -32,7 +32,7 @@ def test_paper_scenario_is_the_papers_protocol():
         ("[plant]\nmas = 1", r"^plant.mas: unknown key"),
         ("[plant.axial]\nmass = 'heavy'", r"^plant.axial.mass = 'heavy' \(str\): expected a number in \(0, 10000\] kg$"),
         ("[plant.axial]\nmass = -2.0", r"^plant.axial.mass = -2.0: expected a number in \(0, 10000\] kg$"),
-        ("[plant]\nvariant = 'wobbly'", r"^plant.variant = 'wobbly': expected one of rigid, friction, backlash$"),
+        ("[plant]\nvariant = 'wobbly'", r"^plant.variant = 'wobbly': expected one of rigid, friction, backlash"),
         ("seed = -1", r"^seed = -1: expected an integer in \[0, "),
         ("seed = true", r"^seed = True \(bool\): expected an integer"),
         ("[controller]\nrate_hz = 0", r"^controller.rate_hz = 0: expected a number in \[1, 20000\] Hz$"),

@@ -1,0 +1,191 @@
+"""Slave safety: what the control stack does when the operator, the tuner or the link fails.
+
+A :class:`Supervisor` sits between the slave node's inputs and the control core. Every tick it
+decides the **mode**:
+
+``waiting``  no setpoint yet: hold the start position.
+``running``  tracking the newest valid setpoint.
+``hold``     the setpoint watchdog fired (no valid setpoint for ``watchdog_s``): hold the
+             position measured at that moment instead of chasing a stale target.
+``stopped``  still nothing ``stop_after_s`` later, or a position / velocity limit was crossed:
+             a controlled stop, the motor command ramps to zero over ``stop_ramp_s`` and stays
+             off. Fresh setpoints resume tracking (a restarted master is picked up) unless a
+             limit fault is latched.
+``estop``    an e-stop command: motors off at once, latched until a ``reset`` command.
+
+Setpoints are clamped to the soft position limit before they reach the PID. Gains are
+guarded too: a gain set that changes any gain faster than ``max_gain_rate`` (a factor per
+second) is refused, and when the tuner is gone (its liveliness token disappeared, or no gains
+message for ``tuner_timeout_s``: it republishes every second) the slave falls back to
+``safe_gains`` if configured, else keeps its last good gains.
+
+Example:
+    >>> sup = Supervisor(SafetyConfig(watchdog_s=0.5))
+    >>> sup.on_setpoint(0.0)
+    >>> sup.update(0.3, x=0.0, v=0.0).mode, sup.update(0.6, x=0.0, v=0.0).mode
+    ('running', 'hold')
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from slave.pid import Gains
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Safety limits and timeouts of the slave (validated; see the module docstring)."""
+
+    watchdog_s: float = 0.5
+    stop_after_s: float = 2.0
+    stop_ramp_s: float = 0.5
+    position_limit_m: float = 0.1
+    velocity_limit_m_s: float = 0.05
+    max_gain_rate: float = 100.0
+    tuner_timeout_s: float = 3.0
+    safe_gains: Gains | None = None
+
+    def __post_init__(self) -> None:
+        for name, lo, hi, unit in (
+            ("watchdog_s", 0.001, 3600, "s"), ("stop_after_s", 0.0, 3600, "s"),
+            ("stop_ramp_s", 0.0, 60, "s"), ("position_limit_m", 1e-6, 10, "m"),
+            ("velocity_limit_m_s", 1e-6, 100, "m/s"), ("max_gain_rate", 1.0, 1e9, "x/s"),
+            ("tuner_timeout_s", 0.01, 3600, "s"),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                    math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"safety.{name} = {v!r}: expected a number in [{lo:g}, {hi:g}] {unit}")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the control core must do this tick."""
+
+    mode: str
+    #: Target to hold (axial m, rotation rad); ``None`` = track the commanded setpoint.
+    hold_at: tuple[float, float] | None
+    #: Scale of the motor command: 1 normally, ramping to 0 in a stop, 0 in an e-stop.
+    output_scale: float
+
+
+class Supervisor:
+    """The slave's safety state machine (one per slave; clock-agnostic: times are given)."""
+
+    def __init__(self, config: SafetyConfig | None = None) -> None:
+        self.config = config or SafetyConfig()
+        self.mode = "waiting"
+        self.reason = ""
+        self._last_setpoint: float | None = None
+        self._hold_at: tuple[float, float] = (0.0, 0.0)
+        self._hold_since = 0.0
+        self._stop_since = 0.0
+        self._fault = False
+        self._last_gains_t: float | None = None
+        self._last_gain_change: dict[str, float] = {}
+        self.tuner_alive = True
+        self.events: list[tuple[float, str]] = []
+
+    # -- inputs ----------------------------------------------------------------------------
+    def on_setpoint(self, now: float) -> None:
+        self._last_setpoint = now
+
+    def clamp(self, x: float) -> float:
+        lim = self.config.position_limit_m
+        return lim if x > lim else (-lim if x < -lim else x)
+
+    def on_command(self, command: str, now: float, reason: str = "",
+                   position: tuple[float, float] = (0.0, 0.0)) -> None:
+        if command == "estop":
+            if self.mode != "estop":
+                self._event(now, f"estop ({reason or 'command'})")
+                self._hold_at = position
+            self.mode = "estop"
+        elif command == "reset" and self.mode in ("estop", "stopped"):
+            self._fault = False
+            self._event(now, "reset")
+            # Hold where it is (the hold target was frozen on entry); fresh setpoints resume.
+            self.mode = "waiting" if self._last_setpoint is None else "hold"
+            self._hold_since = now
+
+    def gains_ok(self, old: Gains, new: Gains, now: float, sender: str = "") -> str | None:
+        """``None`` if ``new`` may replace ``old`` now, else why not (rate limit).
+
+        A tuner's first gain set is its starting point and is only bounds-checked; after that
+        its changes are rate limited."""
+        self._last_gains_t = now
+        last = self._last_gain_change.get(sender)
+        dt = max(now - last, 1e-3) if last is not None else math.inf
+        allowed = self.config.max_gain_rate ** min(dt, 60.0)
+        for name in ("kp", "ki", "kd"):
+            a, b = getattr(old, name), getattr(new, name)
+            if a > 0 and b > 0 and max(a / b, b / a) > allowed:
+                return (f"{name} {a:.4g} -> {b:.4g} changes faster than safety.max_gain_rate = "
+                        f"{self.config.max_gain_rate:g}x per s")
+        self._last_gain_change[sender] = now
+        return None
+
+    def first_gains(self, key: str, now: float) -> None:
+        """Remember when ``key`` (sender/axis) was first seen, so its later changes are rated."""
+        self._last_gain_change.setdefault(key, now)
+
+    def on_gains_seen(self, now: float) -> None:
+        self._last_gains_t = now
+
+    def tuner_lost(self, now: float) -> bool:
+        """Whether the tuner counts as dead now (token gone, or silent too long)."""
+        t = self._last_gains_t
+        silent = t is not None and now - t > self.config.tuner_timeout_s
+        return (not self.tuner_alive) or silent
+
+    # -- the decision ----------------------------------------------------------------------
+    def _event(self, now: float, what: str) -> None:
+        self.events.append((now, what))
+        self.reason = what
+
+    def update(self, now: float, *, x: float, v: float, theta: float = 0.0) -> Decision:
+        c = self.config
+        if self.mode == "estop":
+            return Decision("estop", self._hold_at, 0.0)
+        if abs(x) > c.position_limit_m * 1.05 or abs(v) > c.velocity_limit_m_s:
+            if not self._fault:
+                self._fault = True
+                self._event(now, f"limit: x = {x * 1e3:.3f} mm, v = {v * 1e3:.3f} mm/s")
+                self.mode = "stopped"
+                self._stop_since = now
+                self._hold_at = (self.clamp(x), theta)
+        last = self._last_setpoint
+        fresh = last is not None and now - last <= c.watchdog_s
+        if self.mode == "waiting":
+            if fresh:
+                self.mode = "running"
+            else:
+                return Decision("waiting", self._hold_at, 1.0)
+        if self.mode == "stopped":
+            if fresh and not self._fault and last is not None and last > self._stop_since:
+                self._event(now, "setpoints resumed")
+                self.mode = "running"
+            else:
+                ramp = c.stop_ramp_s
+                scale = 0.0 if ramp <= 0 else max(0.0, 1.0 - (now - self._stop_since) / ramp)
+                return Decision("stopped", self._hold_at, scale)
+        if self.mode == "running":
+            if fresh:
+                return Decision("running", None, 1.0)
+            self.mode = "hold"
+            self._hold_at = (x, theta)
+            self._hold_since = now
+            self._event(now, f"watchdog: no setpoint for {c.watchdog_s:g} s, holding")
+        # hold
+        if fresh:
+            self._event(now, "setpoints resumed")
+            self.mode = "running"
+            return Decision("running", None, 1.0)
+        if now - self._hold_since >= c.stop_after_s:
+            self.mode = "stopped"
+            self._stop_since = now
+            self._event(now, "controlled stop")
+            return Decision("stopped", self._hold_at, 1.0)
+        return Decision("hold", self._hold_at, 1.0)
