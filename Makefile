@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml constraints.txt
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/cathlab demo
+	$(BIN)/cathlab demo --record recordings/demo.rrd
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -78,9 +78,12 @@ def _tuner_for(args: argparse.Namespace, scenario: Scenario):
 
 def cmd_run(args: argparse.Namespace) -> int:
     from cathlab.lockstep import run_lockstep
+    from cathlab.processes import open_telemetry
 
     scenario = _load(args)
-    result = run_lockstep(scenario, tuner=_tuner_for(args, scenario), seed=args.seed)
+    tuner = _tuner_for(args, scenario)
+    with open_telemetry(args, "lockstep", per_role_file=False, send_blueprint=True) as tel:
+        result = run_lockstep(scenario, tuner=tuner, seed=args.seed, telemetry=tel)
     summary = result.summary()
     if args.json:
         print(json.dumps(summary))
@@ -118,7 +121,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="cathlab-demo-") as tmp:
         results = run_demo(str(resolve_scenario(args.scenario)), overrides=args.set or [],
                            net_args=net_args, tuner=args.tuner, duration=args.duration,
-                           workdir=Path(tmp), live=sys.stdout.isatty() or args.live)
+                           workdir=Path(tmp), live=sys.stdout.isatty() or args.live,
+                           record=Path(args.record) if args.record else None,
+                           viewer=args.viewer)
         errors = {c: (Path(tmp) / f"{c}.err").read_text()[-2000:] for c in results}
     master, slave = results.get("master"), results.get("slave")
     if not master or "final_error_mm" not in master:
@@ -140,7 +145,21 @@ def cmd_demo(args: argparse.Namespace) -> int:
               f"stale drops {slave['stale_drops']}; rejects {slave['rejects']}; "
               f"slave deadline misses {slave['miss_rate'] * 100:.2f} % "
               f"(lateness p99 {slave['lateness_us_p99']:.0f} us)")
+    if args.record:
+        print(f"recording: {args.record}  (open it with: cathlab view {args.record})")
     return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    import subprocess
+
+    from net.telemetry import rerun_cli
+
+    path = Path(args.file)
+    if not path.is_file():
+        print(f"cathlab: error: recording not found: {path}", file=sys.stderr)
+        return 2
+    return subprocess.call([rerun_cli(), str(path)])
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -249,6 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--policy", type=Path, metavar="FILE", help="policy file for --tuner drl")
     r.add_argument("--seed", type=int, help="seed (overrides the scenario's)")
     r.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    r.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
+    r.add_argument("--viewer", metavar="URL", help="stream to a live Rerun viewer (gRPC URL)")
+    r.add_argument("--recording-id", metavar="ID", help="recording id (default: a new one)")
     r.set_defaults(func=cmd_run)
 
     d = sub.add_parser("demo", help="the embedded default: router, slave, tuner, master as "
@@ -266,7 +288,13 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--lockstep", action="store_true",
                    help="run the scenario in one process on a virtual clock instead")
     d.add_argument("--live", action="store_true", help="live status line even when not a tty")
+    d.add_argument("--record", metavar="FILE.rrd", help="write one Rerun recording of all processes")
+    d.add_argument("--viewer", metavar="URL", help="stream to a live Rerun viewer (gRPC URL)")
     d.set_defaults(func=cmd_demo)
+
+    v = sub.add_parser("view", help="open a Rerun recording in the viewer")
+    v.add_argument("file", help="a .rrd file")
+    v.set_defaults(func=cmd_view)
 
     tu = sub.add_parser("tune", help="tune the gains offline (zn, fuzzy, optimal) and save them")
     scenario_args(tu)
@@ -280,7 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=cmd_scenarios)
 
-    from cathlab.processes import add_network_args
+    from cathlab.processes import add_network_args, add_telemetry_args
 
     for role, helptext, func in (
         ("slave", "run the slave (PID loop around the MuJoCo plant) as a real-time process",
@@ -291,6 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp = sub.add_parser(role, help=helptext)
         scenario_args(sp, optional=True)
         add_network_args(sp, role)
+        add_telemetry_args(sp)
         sp.add_argument("--duration", type=float, metavar="S",
                         help="stop after S seconds (master default: the scenario's length)")
         if role == "slave":

@@ -61,6 +61,10 @@ class Demo:
     net_args: list[str] = field(default_factory=list)
     tuner: str | None = None
     duration: float = 20.0
+    record: Path | None = None
+    viewer: str | None = None
+    recording_id: str = ""
+    time_origin: float = 0.0
     port: int = field(default_factory=free_port)
     domain: str = field(default_factory=lambda: f"demo{os.getpid()}")
     children: list[Child] = field(default_factory=list)
@@ -82,6 +86,12 @@ class Demo:
     def start(self) -> None:
         self.workdir.mkdir(parents=True, exist_ok=True)
         common = ["--connect", self.endpoint, "--domain", self.domain]
+        if self.record or self.viewer:
+            common += ["--recording-id", self.recording_id, "--time-origin", repr(self.time_origin)]
+            if self.record:
+                common += ["--record", str(self.record)]
+            if self.viewer:
+                common += ["--viewer", self.viewer]
         sets = [a for o in self.overrides for a in ("--set", o)]
         router = self._start("router", ["--listen", self.endpoint])
         deadline = time.monotonic() + 30
@@ -123,9 +133,17 @@ def _status_line(st: State, lat_ms: float) -> str:
 
 
 def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner: str | None,
-             duration: float, workdir: Path, live: bool = True) -> dict[str, dict | None]:
-    """Run the multi-process demo; return each process' summary (``None`` if it printed none)."""
-    demo = Demo(scenario, workdir, overrides, net_args, tuner, duration)
+             duration: float, workdir: Path, live: bool = True, record: Path | None = None,
+             viewer: str | None = None) -> dict[str, dict | None]:
+    """Run the multi-process demo; return each process' summary (``None`` if it printed none).
+
+    With ``record``, every process writes its part of one recording (same recording id, one
+    time origin) and the parts are merged into ``record`` at the end.
+    """
+    from net.telemetry import merge_recordings, new_recording_id, role_path
+
+    demo = Demo(scenario, workdir, overrides, net_args, tuner, duration, record=record,
+                viewer=viewer, recording_id=new_recording_id(), time_origin=time.monotonic())
     stop = StopFlag()
     demo.start()
     try:
@@ -155,4 +173,11 @@ def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner:
                 sys.stdout.write("\n")
     finally:
         demo.stop()
+        if record is not None:
+            parts = [role_path(record, r) for r in ("slave", "master", "tuner")]
+            parts = [p for p in parts if p.is_file()]
+            if parts:
+                merge_recordings(parts, record)
+                for p in parts:
+                    p.unlink()
     return demo.results()

@@ -29,6 +29,7 @@ from cathlab.scenario import DIRECTIONS, Scenario
 from master import RunMetrics, run_metrics
 from master.node import MasterNode
 from net import Channel, Keys, LocalBus
+from net.telemetry import Telemetry
 from slave import SlaveCore
 from slave.node import SlaveNode
 from tuner import Tuner
@@ -83,8 +84,11 @@ def channels(scenario: Scenario, seed: int) -> dict[str, Channel | None]:
 
 
 def run_lockstep(scenario: Scenario, *, tuner: Tuner | None = None, seed: int | None = None,
-                 ) -> RunResult:
-    """Run ``scenario`` to the end on a virtual clock and return trajectory and metrics."""
+                 telemetry: Telemetry | None = None) -> RunResult:
+    """Run ``scenario`` to the end on a virtual clock and return trajectory and metrics.
+
+    With ``telemetry`` every node logs to it on the virtual ``sim_time`` (the caller closes it).
+    """
     seed = scenario.seed if seed is None else seed
     source = scenario.source(seed)
     ctl = scenario.controller
@@ -101,12 +105,13 @@ def run_lockstep(scenario: Scenario, *, tuner: Tuner | None = None, seed: int | 
     bus = LocalBus()
     core = SlaveCore.build(scenario.plant, ctl, seed=seed)
     slave = SlaveNode(core, bus, keys, state_hz=scenario.network.state_hz, safety=scenario.safety,
-                      setpoint_channel=ch["master_to_slave"], gains_channel=ch["tuner_to_slave"])
+                      setpoint_channel=ch["master_to_slave"], gains_channel=ch["tuner_to_slave"],
+                      telemetry=telemetry)
     tuner_node = TunerNode(tuner, bus, keys, initial={"axial": ctl.axial, "rotation": ctl.rotation},
                            period_s=scenario.tuner.period_s, state_channel=ch["slave_to_tuner"],
-                           seed=seed)
+                           seed=seed, telemetry=telemetry)
     master = MasterNode(source, bus, keys, publish_hz=scenario.master.publish_hz,
-                        state_channel=ch["slave_to_master"])
+                        state_channel=ch["slave_to_master"], telemetry=telemetry)
 
     t = (np.arange(n) + 1) * dt
     sp = np.empty(n)

@@ -69,6 +69,31 @@ def add_network_args(p: argparse.ArgumentParser, role: str) -> None:
     add_security_args(p)
 
 
+def add_telemetry_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("recording (Rerun)")
+    g.add_argument("--record", metavar="FILE.rrd",
+                   help="record to this file (a process writes FILE.<role>.rrd; the demo merges)")
+    g.add_argument("--viewer", metavar="URL",
+                   help="stream to a live Rerun viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    g.add_argument("--recording-id", metavar="ID",
+                   help="recording id shared by every process of one run (default: a new one)")
+    g.add_argument("--time-origin", type=float, default=0.0, metavar="T",
+                   help="monotonic-clock time that is t = 0 on the recording (the launcher's)")
+
+
+def open_telemetry(args: argparse.Namespace, role: str, *, per_role_file: bool = True,
+                   send_blueprint: bool = False, background: bool = False):
+    """The process' :class:`net.telemetry.Telemetry` (disabled when no sink was asked for)."""
+    from net.telemetry import Telemetry, TelemetryConfig, role_path
+
+    record = getattr(args, "record", None)
+    if record and per_role_file:
+        record = str(role_path(record, role))
+    cfg = TelemetryConfig(recording_id=getattr(args, "recording_id", None), record_path=record,
+                          viewer_url=getattr(args, "viewer", None), background=background)
+    return Telemetry(cfg, role, send_blueprint=send_blueprint)
+
+
 def impairment_overrides(args: argparse.Namespace, role: str) -> list[str]:
     """``--delay-ms`` & co. as ``--set network.<dir>.<key>=...`` for the directions received."""
     out = []
@@ -118,13 +143,16 @@ def run_slave(scenario: Scenario, args: argparse.Namespace) -> int:
     core = SlaveCore.build(scenario.plant, scenario.controller, seed=seed)
     keys = _keys(scenario, args)
     dt = scenario.controller.dt
-    with ZenohBus(zenoh_config(args)) as bus:
+    tel = open_telemetry(args, "slave", send_blueprint=True, background=True)
+    origin = args.time_origin
+    with tel, ZenohBus(zenoh_config(args)) as bus:
         token = bus.liveliness_token(keys.liveliness("slave", sender))
         watch = bus.watch_liveliness(keys.liveliness("tuner", "*"))
         node = SlaveNode(core, bus, keys, sender=sender, state_hz=scenario.network.state_hz,
                          safety=scenario.safety, tuner_watch=watch,
                          setpoint_channel=_channel(scenario, "master_to_slave", seed),
-                         gains_channel=_channel(scenario, "tuner_to_slave", seed))
+                         gains_channel=_channel(scenario, "tuner_to_slave", seed),
+                         telemetry=tel, time_origin=origin)
         pacer = Pacer(dt)
         status_every = int(round(1.0 / dt))
         end = None if args.duration is None else pacer.t0 + args.duration
@@ -139,6 +167,7 @@ def run_slave(scenario: Scenario, args: argparse.Namespace) -> int:
             node.step(now)
             if pacer.ticks % status_every == 0:
                 bus.publish(keys.status("slave"), node.status(now, 1.0 / dt))
+                tel.scalar("slave/deadline_misses", now - origin, float(pacer.misses))
             pacer.done()
         token.undeclare()
     lat = np.array(node.latencies) if node.latencies else np.zeros(1)
@@ -183,7 +212,8 @@ def _master_loop(scenario, args, source, keyboard, duration, sender, stop, keys)
     from master import run_metrics
     from master.node import MasterNode
 
-    with ZenohBus(zenoh_config(args)) as bus:
+    tel = open_telemetry(args, "master")
+    with tel, ZenohBus(zenoh_config(args)) as bus:
         token = bus.liveliness_token(keys.liveliness("master", sender))
         if args.wait_slave > 0 and not bus.wait_matching(keys.setpoint, timeout_s=args.wait_slave):
             log.warning("no slave matched %s within %.1f s; sending anyway", keys.setpoint,
@@ -192,7 +222,7 @@ def _master_loop(scenario, args, source, keyboard, duration, sender, stop, keys)
         node = MasterNode(source, bus, keys, sender=sender,
                           publish_hz=scenario.master.publish_hz, t0=pacer.t0,
                           state_channel=_channel(scenario, "slave_to_master", scenario.seed),
-                          record_states=True)
+                          record_states=True, telemetry=tel, time_origin=args.time_origin)
         # Run a little past the end so the states of the last moments (sent before the end,
         # still in flight) are in; the metrics only use samples up to `duration`.
         grace = 0.3 + 2.0 * scenario.network.slave_to_master.delay_s
@@ -255,13 +285,14 @@ def run_tuner(scenario: Scenario, args: argparse.Namespace) -> int:
     tuner = build_tuner(args.tuner or scenario.tuner.name, scenario,
                         gains_file=getattr(args, "gains", None), policy=getattr(args, "policy", None))
     ctl = scenario.controller
-    with ZenohBus(zenoh_config(args)) as bus:
+    tel = open_telemetry(args, "tuner")
+    with tel, ZenohBus(zenoh_config(args)) as bus:
         token = bus.liveliness_token(keys.liveliness("tuner", sender))
         bus.wait_matching(keys.gains, timeout_s=args.wait_slave)
         node = TunerNode(tuner, bus, keys, initial={"axial": ctl.axial, "rotation": ctl.rotation},
                          period_s=scenario.tuner.period_s, sender=sender,
                          state_channel=_channel(scenario, "slave_to_tuner", scenario.seed),
-                         seed=scenario.seed)
+                         seed=scenario.seed, telemetry=tel, time_origin=args.time_origin)
         pacer = Pacer(0.005)
         end = None if args.duration is None else pacer.t0 + args.duration
         while not stop:

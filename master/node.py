@@ -22,6 +22,8 @@ import math
 
 from master.setpoints import SetpointSource
 from net import Bus, Channel, Keys, ProtocolError, Setpoint, State, decode
+from net import telemetry as tm
+from net.telemetry import Telemetry
 
 log = logging.getLogger("cathlab.master")
 
@@ -31,7 +33,8 @@ class MasterNode:
 
     def __init__(self, source: SetpointSource, bus: Bus, keys: Keys, *, sender: str = "master",
                  publish_hz: float = 100.0, t0: float = 0.0,
-                 state_channel: Channel | None = None, record_states: bool = False) -> None:
+                 state_channel: Channel | None = None, record_states: bool = False,
+                 telemetry: Telemetry | None = None, time_origin: float = 0.0) -> None:
         if not (math.isfinite(publish_hz) and 0 < publish_hz <= 10000):
             raise ValueError(f"publish_hz = {publish_hz!r}: expected in (0, 10000] Hz")
         self.source = source
@@ -49,6 +52,8 @@ class MasterNode:
         self.state_latencies: list[float] = []
         self.rejects = 0
         self.current = source.value(0.0)
+        self.telemetry = telemetry if telemetry is not None and telemetry.enabled else None
+        self.time_origin = time_origin
 
     def step(self, now: float) -> None:
         """Publish a setpoint if one is due; take in the slave's state."""
@@ -62,6 +67,9 @@ class MasterNode:
             self.bus.publish(self.keys.setpoint,
                              Setpoint(x=x, theta=th, seq=self._seq, sender=self.sender,
                                       t=now).encode())
+            if self.telemetry is not None:
+                self.telemetry.scalar(tm.MASTER_SETPOINT, now - self.time_origin, x * 1e3)
+                self.telemetry.maybe_flush(now)
         for p in self._state_inbox.drain(now):
             try:
                 st = decode(p, State)

@@ -36,6 +36,8 @@ import math
 
 from net import Bus, Channel, Command, Keys, LivelinessWatch, ProtocolError, Setpoint, State, Status, decode
 from net import Gains as GainsMsg
+from net import telemetry as tm
+from net.telemetry import Telemetry
 from slave.core import SlaveCore
 from slave.pid import GainError, Gains
 from slave.safety import SafetyConfig, Supervisor
@@ -58,6 +60,9 @@ class SlaveNode:
         gains_channel: Channel | None = None,
         safety: SafetyConfig | None = None,
         tuner_watch: LivelinessWatch | None = None,
+        telemetry: Telemetry | None = None,
+        time_origin: float = 0.0,
+        pose_hz: float = 30.0,
     ) -> None:
         if not (math.isfinite(state_hz) and 0 < state_hz <= core.plant.control_dt ** -1):
             raise ValueError(
@@ -71,6 +76,15 @@ class SlaveNode:
         self._sp_inbox = bus.subscribe(keys.setpoint, setpoint_channel)
         self._gains_inbox = bus.subscribe(keys.gains, gains_channel)
         self._cmd_inbox = bus.subscribe(keys.command("*"))
+        self.telemetry = telemetry if telemetry is not None and telemetry.enabled else None
+        self.time_origin = time_origin
+        self.pose_every = max(1, int(round(1.0 / (pose_hz * core.plant.control_dt))))
+        self._poses = None
+        if self.telemetry is not None:
+            from sim.viz import PoseReader, geom_shapes
+
+            self._poses = PoseReader(core.plant.model)
+            self.telemetry.log_shapes(geom_shapes(core.plant.model))
         self.supervisor = Supervisor(safety)
         self._tuner_watch = tuner_watch
         self._commanded = (0.0, 0.0)
@@ -210,6 +224,9 @@ class SlaveNode:
         d = self.supervisor.update(now, x=core.last_measurement[0], v=plant.carriage_velocity(),
                                    theta=core.last_measurement[1])
         if d.mode != self._mode:
+            if self.telemetry is not None:
+                self.telemetry.text(f"{tm.EVENTS}/slave", now - self.time_origin,
+                                    f"{self._mode} -> {d.mode}: {self.supervisor.reason}")
             if d.mode == "running" and self._mode in ("stopped", "estop"):
                 core.pid_axial.reset()  # no windup carried over from the stop
                 core.pid_rotation.reset()
@@ -219,7 +236,36 @@ class SlaveNode:
         core.output_scale = d.output_scale
         core.tick()
         if core.ticks % self.state_every == 0:
-            self.bus.publish(self.keys.state, self.state(now).encode())
+            st = self.state(now)
+            self.bus.publish(self.keys.state, st.encode())
+            if self.telemetry is not None:
+                self._log(st, now)
+        tel = self.telemetry
+        if tel is not None:
+            if core.ticks % self.pose_every == 0:
+                t = now - self.time_origin
+                for entity, (pos, quat) in self._poses.poses(core.plant.data).items():
+                    tel.transform(f"{tm.WORLD}/{entity}", t, pos, quat)
+            tel.maybe_flush(now)
+
+    def _log(self, st: State, now: float) -> None:
+        """The state sample on the recording (mm where a person reads)."""
+        tel, t = self.telemetry, now - self.time_origin
+        sp = st.ex + st.x
+        tel.scalar(tm.SLAVE_SETPOINT_RECEIVED, t, sp * 1e3)
+        tel.scalar(tm.SLAVE_ACTUAL_CARRIAGE, t, st.x * 1e3)
+        tel.scalar(tm.SLAVE_ERROR, t, sp * 1e3 - st.x * 1e3)
+        tel.scalar(tm.SLAVE_CONTROL, t, st.ux)
+        if st.tip_x is not None:
+            tel.scalar(tm.SLAVE_ACTUAL_TIP, t, st.tip_x * 1e3)
+        g = st.gains_axial
+        tel.scalar(tm.GAINS_KP, t, g.kp)
+        tel.scalar(tm.GAINS_KI, t, g.ki)
+        tel.scalar(tm.GAINS_KD, t, g.kd)
+        tel.scalar(tm.LINK_STALE_DROPS, t, float(st.stale_drops))
+        tel.scalar(tm.LINK_LOSS, t, self.setpoint_loss())
+        if self.latencies:
+            tel.scalar(tm.LINK_LATENCY_MS, t, self.latencies[-1] * 1e3)
 
     def state(self, now: float) -> State:
         """The State message describing the loop now."""

@@ -26,8 +26,11 @@ import numpy as np
 
 from net import Bus, Channel, Keys, ProtocolError, State, decode
 from net import Gains as GainsMsg
+from net import telemetry as tm
+from net.telemetry import Telemetry
 from slave.pid import Gains
 from tuner.base import Tuner, TuningObservation
+from tuner.features import RewardParams
 
 log = logging.getLogger("cathlab.tuner")
 
@@ -37,7 +40,8 @@ class TunerNode:
 
     def __init__(self, tuner: Tuner, bus: Bus, keys: Keys, *, initial: dict[str, Gains],
                  period_s: float = 1.0, sender: str = "tuner", republish_s: float = 1.0,
-                 state_channel: Channel | None = None, seed: int | None = None) -> None:
+                 state_channel: Channel | None = None, seed: int | None = None,
+                 telemetry: Telemetry | None = None, time_origin: float = 0.0) -> None:
         period = getattr(tuner, "period_s", None) or period_s
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"period_s = {period!r}: expected a finite period > 0 s")
@@ -56,6 +60,9 @@ class TunerNode:
         self.last_state: State | None = None
         self.rejects = 0
         self.published = 0
+        self.telemetry = telemetry if telemetry is not None and telemetry.enabled else None
+        self.time_origin = time_origin
+        self._reward = RewardParams()
 
     def publish(self, now: float) -> None:
         ga = self.gains["axial"]
@@ -67,6 +74,22 @@ class TunerNode:
         self.bus.publish(self.keys.gains, msg.encode())
         self.published += 1
         self._next_pub = now + self.republish_s
+
+    def _log(self, now: float, errors_mm: np.ndarray) -> None:
+        """The period's reward (the paper's Eq. 8-9, for every tuner, so they can be compared)
+        and, for a learning tuner, its epsilon and loss."""
+        tel = self.telemetry
+        if tel is None:
+            return
+        t = now - self.time_origin
+        info = dict(getattr(self.tuner, "last_info", None) or {})
+        info.setdefault("reward", self._reward.reward(errors_mm)[0])
+        for key, entity in (("reward", tm.TUNER_REWARD), ("epsilon", tm.TUNER_EPSILON),
+                            ("loss", tm.TUNER_LOSS)):
+            v = info.get(key)
+            if isinstance(v, (int, float)) and math.isfinite(v):
+                tel.scalar(entity, t, float(v))
+        tel.maybe_flush(now)
 
     def step(self, now: float) -> None:
         """Take in state; at the end of each tuning period, tune and publish."""
@@ -92,6 +115,7 @@ class TunerNode:
                     gains=dict(self.gains))
                 self._errors = []
                 new = self.tuner.update(obs)
+                self._log(now, obs.errors_mm)
                 if new:
                     self.gains.update(new)
                     self.publish(now)
