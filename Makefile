@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench reliability clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -25,6 +25,11 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+
+# The fault-injection suite, writing RELIABILITY.md from its figures.
+reliability: $(STAMP)
+	CATHLAB_RELIABILITY_REPORT=$(CURDIR)/RELIABILITY.md $(BIN)/python -m pytest -q tests/test_faults.py
+	@echo "wrote RELIABILITY.md"
 
 bench: $(STAMP)
 	$(BIN)/python bench/lockstep.py

@@ -117,11 +117,15 @@ def zenoh_config(args: argparse.Namespace) -> ZenohConfig:
                        security=security_config(args), lease_s=LEASE_S)
 
 
-def _channel(scenario: Scenario, direction: str, seed: int) -> Channel | None:
+def _channel(scenario: Scenario, direction: str, seed: int, time_origin: float | None = None,
+             ) -> Channel | None:
+    """The receiver-side channel of ``direction``; its outage windows count from
+    ``time_origin`` (the run's start on the monotonic clock; default: now)."""
     imp: Impairments = scenario.network.impairments(direction)
     if imp.is_none:
         return None
-    return Channel(imp, seed=seed * 4 + DIRECTIONS.index(direction) + 1)
+    origin = time.monotonic() if time_origin is None else time_origin
+    return Channel(imp, seed=seed * 4 + DIRECTIONS.index(direction) + 1, time_origin=origin)
 
 
 def _keys(scenario: Scenario, args: argparse.Namespace) -> Keys:
@@ -150,8 +154,9 @@ def run_slave(scenario: Scenario, args: argparse.Namespace) -> int:
         watch = bus.watch_liveliness(keys.liveliness("tuner", "*"))
         node = SlaveNode(core, bus, keys, sender=sender, state_hz=scenario.network.state_hz,
                          safety=scenario.safety, tuner_watch=watch,
-                         setpoint_channel=_channel(scenario, "master_to_slave", seed),
-                         gains_channel=_channel(scenario, "tuner_to_slave", seed),
+                         setpoint_channel=_channel(scenario, "master_to_slave", seed,
+                                                   origin or None),
+                         gains_channel=_channel(scenario, "tuner_to_slave", seed, origin or None),
                          telemetry=tel, time_origin=origin)
         pacer = Pacer(dt)
         status_every = int(round(1.0 / dt))
@@ -180,6 +185,7 @@ def run_slave(scenario: Scenario, args: argparse.Namespace) -> int:
         "latency_ms_p99": float(np.percentile(lat, 99) * 1e3),
         "latency_ms_std": float(lat.std() * 1e3),
         "gains_source": node.gains_source,
+        "events": [[t, e] for t, e in node.events[-200:]],
         "gains_axial": list(core.pid_axial.gains.as_tuple()),
         "signal": stop.signal,
     })

@@ -240,7 +240,8 @@ class Channel:
         ([], 1)
     """
 
-    def __init__(self, impairments: Impairments | None = None, seed: int = 0) -> None:
+    def __init__(self, impairments: Impairments | None = None, seed: int = 0,
+                 time_origin: float = 0.0) -> None:
         if impairments is None:
             impairments = Impairments.none()
         if not isinstance(impairments, Impairments):
@@ -249,6 +250,9 @@ class Channel:
                 "with Impairments(...) or Impairments.from_mapping(dict)"
             )
         self.impairments = impairments
+        #: Receiver-clock time at which the outage windows' t = 0 lies (a process passes the
+        #: run's start on the monotonic clock; lockstep runs start at 0).
+        self.time_origin = float(time_origin)
         self.seed = seed
         self._rng = np.random.default_rng(seed)
         self._passthrough = impairments.is_none
@@ -383,4 +387,5 @@ class Channel:
         return max(0.0, float(delay))
 
     def _in_outage(self, t: float) -> bool:
+        t -= self.time_origin  # outage windows count from the run's start on the receiver clock
         return any(start <= t < end for start, end in self.impairments.outages)

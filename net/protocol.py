@@ -355,7 +355,8 @@ class State(_Message):
 
     Floats are finite. ``gains_axial`` / ``gains_rotation`` accept an :class:`AxisGains` or a
     ``[kp, ki, kd]`` sequence; on the wire they are ``gains: {"axial": [...], "rotation": [...]}``.
-    ``sp_seq`` is the ``seq`` of the setpoint applied (-1 if none yet); ``stale_drops`` and
+    ``sp_seq`` is the ``seq`` of the setpoint applied (-1 if none yet) and ``sp_sender`` its
+    sender (optional); ``mode`` the slave's safety mode (one of :data:`MODES`); ``stale_drops`` and
     ``rejects`` count setpoints dropped as stale and rejected as invalid; ``sim_t`` >= 0 is the
     slave's simulation time [s]; ``tip_x`` is the catheter tip position [m] if the plant has one.
 
@@ -385,6 +386,7 @@ class State(_Message):
     sim_t: float
     tip_x: float | None = None
     mode: str = "running"
+    sp_sender: str | None = None
 
     def __post_init__(self) -> None:
         self._check_header()
@@ -398,6 +400,8 @@ class State(_Message):
         _set(self, "rejects", _int("State.rejects", self.rejects, 0))
         _set(self, "sim_t", _float("State.sim_t", self.sim_t, lo=0.0, unit="s"))
         _set(self, "tip_x", _optional_float("State.tip_x", self.tip_x))
+        if self.sp_sender is not None:
+            _set(self, "sp_sender", _str("State.sp_sender", self.sp_sender, MAX_SENDER_LEN))
 
     def _body(self) -> dict[str, Any]:
         body: dict[str, Any] = {name: getattr(self, name) for name in _STATE_FLOATS}
@@ -412,6 +416,8 @@ class State(_Message):
         if self.tip_x is not None:
             body["tip_x"] = self.tip_x
         body["mode"] = self.mode
+        if self.sp_sender is not None:
+            body["sp_sender"] = self.sp_sender
         return body
 
     @classmethod
@@ -420,6 +426,7 @@ class State(_Message):
         kwargs["sim_t"] = wire.get("sim_t", _MISSING)
         kwargs["tip_x"] = wire.get("tip_x")
         kwargs["mode"] = wire.get("mode", "running")
+        kwargs["sp_sender"] = wire.get("sp_sender")
         gains = _gains_map("State.gains", wire)
         kwargs["gains_axial"] = gains.get("axial", _MISSING)
         kwargs["gains_rotation"] = gains.get("rotation", _MISSING)

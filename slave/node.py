@@ -89,6 +89,7 @@ class SlaveNode:
         self._tuner_watch = tuner_watch
         self._commanded = (0.0, 0.0)
         self._mode = "waiting"
+        self._was = "waiting"
         self._fallback = False
         self._tuner_seen = False
         self._good_gains = {a: core.pid(a).gains for a in ("axial", "rotation")}
@@ -109,6 +110,8 @@ class SlaveNode:
         self.latencies: list[float] = []
         self._rx: dict[str, tuple[int, int, int]] = {}  # sender -> (first seq, last seq, count)
         self._log_budget = 20
+        #: (time, what) of every safety event: mode changes, tuner lost / back.
+        self.events: list[tuple[float, str]] = []
 
     # -- inputs ----------------------------------------------------------------------------
     def _reject(self, what: str, exc: Exception) -> None:
@@ -176,6 +179,8 @@ class SlaveNode:
         for axis, g in changed.items():
             core.set_gains(axis, g)
             self._good_gains[axis] = g
+        if self._fallback:
+            self._announce(now, f"tuner back: gains from {msg.source!r}")
         self._fallback = False
         self.gains_source = msg.source
         self.stats["gains_applied"] += 1
@@ -206,7 +211,9 @@ class SlaveNode:
             if safe is not None:
                 self.core.set_gains("axial", safe)
             self.gains_source = "fallback"
-            log.warning("tuner lost: %s", "safe gains applied" if safe else "keeping last good gains")
+            what = "safe gains applied" if safe else "keeping the last good gains"
+            log.warning("tuner lost: %s", what)
+            self._announce(now, f"tuner lost: {what}")
 
     # -- the loop --------------------------------------------------------------------------
     def step(self, now: float) -> None:
@@ -224,13 +231,15 @@ class SlaveNode:
         d = self.supervisor.update(now, x=core.last_measurement[0], v=plant.carriage_velocity(),
                                    theta=core.last_measurement[1])
         if d.mode != self._mode:
+            event = f"{self._mode} -> {d.mode}: {self.supervisor.reason}"
             if self.telemetry is not None:
-                self.telemetry.text(f"{tm.EVENTS}/slave", now - self.time_origin,
-                                    f"{self._mode} -> {d.mode}: {self.supervisor.reason}")
-            if d.mode == "running" and self._mode in ("stopped", "estop"):
+                self.telemetry.text(f"{tm.EVENTS}/slave", now - self.time_origin, event)
+            self._mode = d.mode
+            self._announce(now, event)
+            if d.mode == "running" and self._was in ("stopped", "estop"):
                 core.pid_axial.reset()  # no windup carried over from the stop
                 core.pid_rotation.reset()
-            self._mode = d.mode
+        self._was = d.mode
         target = self._commanded if d.hold_at is None else d.hold_at
         core.sp_axial, core.sp_rotation = target
         core.output_scale = d.output_scale
@@ -282,12 +291,23 @@ class SlaveNode:
             ux=pa.output * core.output_scale, utheta=pr.output * core.output_scale,
             gains_axial=[ga.kp, ga.ki, ga.kd], gains_rotation=[gr.kp, gr.ki, gr.kd],
             sp_seq=self._last_sp[1] if self._last_sp else -1,
+            sp_sender=self._last_sp[0] if self._last_sp else None,
             stale_drops=self.stats["stale_drops"], rejects=self.stats["rejects"],
             sim_t=plant.time, tip_x=plant.tip_position(), mode=self._mode,
             seq=self._seq, sender=self.sender, t=now,
         )
 
-    def status(self, now: float, rate_hz: float, state: str = "running") -> bytes:
+    def status(self, now: float, rate_hz: float, state: str | None = None,
+               note: str | None = None) -> bytes:
+        """A Status heartbeat (the mode as its state; ``note`` carries a safety event)."""
         self._seq += 1
-        return Status(role="slave", state=state, rate_hz=rate_hz, seq=self._seq,
-                      sender=self.sender, t=now).encode()
+        return Status(role="slave", state=state or self._mode, rate_hz=rate_hz, seq=self._seq,
+                      sender=self.sender, t=now, note=note[:256] if note else None).encode()
+
+    def _announce(self, now: float, note: str) -> None:
+        """Publish a safety event at once (operators and the fault suite watch for them) and
+        keep it in :attr:`events` (the process reports them on exit: a broken link loses the
+        published copy)."""
+        self.events.append((now, note))
+        self.bus.publish(self.keys.status("slave"), self.status(now, 1.0 / self.core.plant.control_dt,
+                                                                 note=note))
