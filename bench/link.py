@@ -135,14 +135,17 @@ def latency(n: int, rounds: int) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(raw), np.concatenate(ours)
 
 
-def cluster_run(duration: float) -> dict:
-    """Router + slave (100 ms delay) + tuner + master as processes; the slave's summary."""
+def cluster_run(duration: float, record: bool = False) -> dict:
+    """Router + slave (100 ms delay) + tuner + master as processes; the slave's summary.
+    With ``record``, every process also writes its part of a Rerun recording."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     common = ["--connect", ep, "--domain", f"bench{port}"]
     cathlab = [sys.executable, "-m", "cathlab"]
     paper = str(ROOT / "scenarios" / "paper.toml")
     with tempfile.TemporaryDirectory() as tmp:
+        if record:
+            common += ["--record", str(Path(tmp) / "bench.rrd"), "--recording-id", "bench-link"]
         router = subprocess.Popen([*cathlab, "router", "--listen", ep], stdout=subprocess.PIPE,
                                   text=True, cwd=ROOT)
         assert router.stdout is not None
@@ -168,6 +171,8 @@ def main() -> None:
     ap.add_argument("--messages", type=int, default=2000)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--record", action="store_true",
+                    help="also measure the slave's deadlines with Rerun recording on")
     args = ap.parse_args()
     if args.role:
         ROLES[args.role](args.port, args.messages)
@@ -186,6 +191,11 @@ def main() -> None:
     print(f"slave at 1 kHz beside router, tuner, master ({s['ticks']} ticks after warm-up): "
           f"deadline misses {s['miss_rate'] * 100:.3f} %, wake-up lateness p50 "
           f"{s['lateness_us_p50']:.0f} us, p99 {s['lateness_us_p99']:.0f} us")
+    if args.record:
+        r = cluster_run(args.duration, record=True)
+        print(f"same, with Rerun recording on ({r['ticks']} ticks): deadline misses "
+              f"{r['miss_rate'] * 100:.3f} %, wake-up lateness p50 {r['lateness_us_p50']:.0f} us, "
+              f"p99 {r['lateness_us_p99']:.0f} us")
     print(f"ratio our/raw p50 latency {p(ours, 50) / p(raw, 50):.2f}")
 
 
