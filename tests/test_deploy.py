@@ -1,0 +1,642 @@
+"""Deployment: the Dockerfile, compose.yaml and its secure override, ``cathlab certs``, and the
+Zenoh security (TLS, user/password, access control) of the secure profile.
+
+No Docker engine runs here, so compose is tested the way a person would check it without one:
+the files are parsed (PyYAML) and interpolated like compose does (``${VAR:-default}``); every
+command must be a valid invocation; then the services' commands run as local processes with the
+same arguments and environment, the service name ``router`` mapped to 127.0.0.1, the mounted
+folders mapped to local ones, free ports instead of 7447/9090/9876, and each ``depends_on``
+condition honoured (``service_healthy``: the service's own healthcheck command passes).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+COMPOSE = ROOT / "compose.yaml"
+SECURE = ROOT / "compose.secure.yaml"
+DEPLOY_MD = ROOT / "docs" / "DEPLOY.md"
+CONTAINER_PORTS = (7447, 9090, 9876)
+NODES = ("slave", "tuner", "master")
+
+# -- compose, the parts we need ------------------------------------------------------------
+
+_VAR = re.compile(r"\$(?:\{(?P<name>[A-Za-z_][A-Za-z0-9_]*)(?:(?P<op>:?-)(?P<default>[^}]*))?\}"
+                  r"|(?P<plain>[A-Za-z_][A-Za-z0-9_]*)|(?P<dollar>\$))")
+
+
+def interpolate(text: str, env: dict[str, str]) -> str:
+    """Compose's variable substitution: ``${V:-d}``, ``${V-d}``, ``${V}``, ``$V``, ``$$``."""
+
+    def sub(m: re.Match) -> str:
+        if m["dollar"]:
+            return "$"
+        name = m["name"] or m["plain"]
+        if m["op"] == ":-":
+            return env.get(name) or m["default"]
+        if m["op"] == "-":
+            return env.get(name, m["default"])
+        return env.get(name, "")
+
+    return _VAR.sub(sub, text)
+
+
+def _walk(obj, fn):
+    if isinstance(obj, dict):
+        return {k: _walk(v, fn) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_walk(v, fn) for v in obj]
+    return fn(obj) if isinstance(obj, str) else obj
+
+
+def variables(obj) -> dict[str, str | None]:
+    """Every ``${VAR...}`` used in a compose file, with its default (None if it has none)."""
+    found: dict[str, str | None] = {}
+
+    def visit(s: str) -> str:
+        for m in _VAR.finditer(s):
+            name = m["name"] or m["plain"]
+            if name:
+                found[name] = m["default"] if m["op"] else found.get(name)
+        return s
+
+    _walk(obj, visit)
+    return found
+
+
+def _merge(base, over, key: str = ""):
+    """Compose's merge of an override file: mappings merge, ``ports``/``volumes`` append,
+    everything else (``command``, ``entrypoint``, scalars) is replaced."""
+    if isinstance(base, dict) and isinstance(over, dict):
+        out = dict(base)
+        for k, v in over.items():
+            out[k] = _merge(base[k], v, k) if k in base else v
+        return out
+    if key in ("ports", "volumes") and isinstance(base, list) and isinstance(over, list):
+        return base + [v for v in over if v not in base]
+    return over
+
+
+def load(*files: Path) -> dict:
+    config: dict = {}
+    for f in files:
+        config = _merge(config, yaml.safe_load(f.read_text()))
+    return config
+
+
+PROFILES = {"plain": (COMPOSE,), "secure": (COMPOSE, SECURE)}
+
+
+def services(profile: str, env: dict[str, str] | None = None) -> dict[str, dict]:
+    """The services of a profile after interpolation with ``env`` (default: no variables set)."""
+    config = load(*PROFILES[profile])
+    return _walk(config["services"], lambda s: interpolate(s, env or {}))
+
+
+def dockerfile_entrypoint() -> list[str]:
+    m = re.search(r"^ENTRYPOINT\s+(\[.*\])\s*$", (ROOT / "Dockerfile").read_text(), re.M)
+    assert m, "Dockerfile has no exec-form ENTRYPOINT"
+    return json.loads(m[1])
+
+
+def argv_of(service: dict) -> list[str]:
+    """The container's argv: entrypoint (the image's unless overridden) + command."""
+    entry = service.get("entrypoint") or dockerfile_entrypoint()
+    entry = [entry] if isinstance(entry, str) else list(entry)
+    command = service.get("command") or []
+    return entry + ([command] if isinstance(command, str) else list(command))
+
+
+def local_exe(argv: list[str]) -> list[str]:
+    """``cathlab ...`` -> this interpreter's ``python -m cathlab ...``; ``rerun`` -> the venv's."""
+    if argv[0] == "cathlab":
+        return [sys.executable, "-m", "cathlab", *argv[1:]]
+    if argv[0] == "rerun":
+        exe = Path(sys.executable).with_name("rerun")
+        return [str(exe) if exe.exists() else shutil.which("rerun") or "rerun", *argv[1:]]
+    if argv[0] == "python":
+        return [sys.executable, *argv[1:]]
+    raise AssertionError(f"unexpected executable {argv[0]!r}")
+
+
+def _interpolated_command_vars(profile: str) -> set[str]:
+    config = load(*PROFILES[profile])
+    return {v for s in config["services"].values()
+            for v in variables([s.get("command"), s.get("entrypoint")])}
+
+
+# -- static checks ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_compose_has_the_services_with_init_healthchecks_and_recordings(profile: str) -> None:
+    svc = services(profile)
+    assert set(svc) == {"router", "slave", "tuner", "master", "viewer"}
+    config = load(*PROFILES[profile])
+    assert "recordings" in config["volumes"]
+    for name, s in svc.items():
+        assert s.get("init") is True, name
+        assert s["healthcheck"]["test"][0] in ("CMD", "CMD-SHELL"), name
+        assert any(str(v).startswith("recordings:/data/recordings") for v in s["volumes"]), name
+        assert s["image"] == "cathlab:local" and s["build"]["context"] == ".", name
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_every_command_is_a_valid_invocation(profile: str) -> None:
+    """``<argv> --help`` exits 0 after interpolation with the defaults (argparse checks every
+    option value before --help), and the cathlab arguments also parse and name a scenario."""
+    from cathlab.cli import build_parser, resolve_scenario
+
+    procs = {}
+    for name, s in services(profile).items():
+        argv = argv_of(s)
+        assert all("${" not in a for a in argv), (name, argv)
+        if argv[0] == "cathlab":
+            args = build_parser().parse_args(argv[1:])
+            if hasattr(args, "scenario"):
+                assert resolve_scenario(args.scenario).is_file(), (name, args.scenario)
+        procs[name] = subprocess.Popen(local_exe(argv) + ["--help"], stdout=subprocess.PIPE,
+                                       stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    for name, p in procs.items():
+        out, _ = p.communicate(timeout=60)
+        assert p.returncode == 0, f"{name}: {argv_of(services(profile)[name])} --help:\n{out[-2000:]}"
+
+
+def test_environment_variables_are_documented_defaulted_and_used() -> None:
+    """Every variable: documented in docs/DEPLOY.md, has a default, and either reaches a command
+    (interpolated) or is read by the CLI itself (a service's ``environment``), or sets a port,
+    a mount or a build argument."""
+    from cathlab.certs import SECURITY_ENV
+
+    doc = DEPLOY_MD.read_text()
+    read_by_cli = set(SECURITY_ENV.values())
+    used: dict[str, str | None] = {}
+    env_keys: set[str] = set()
+    for profile in PROFILES:
+        config = load(*PROFILES[profile])
+        used.update(variables(config["services"]))
+        for s in config["services"].values():
+            env_keys |= set(s.get("environment") or {})
+    for var, default in used.items():
+        assert f"`{var}`" in doc, f"{var} is not documented in docs/DEPLOY.md"
+        assert default is not None, f"${{{var}}} has no default"
+    for var in env_keys:
+        assert f"`{var}`" in doc, f"{var} is not documented in docs/DEPLOY.md"
+        assert var in read_by_cli, f"{var} is set in a service's environment but the CLI does not read it"
+    for var in read_by_cli:
+        assert f"`{var}`" in doc, f"{var} (read by the CLI) is not documented in docs/DEPLOY.md"
+    in_commands = _interpolated_command_vars("plain") | _interpolated_command_vars("secure")
+    others = {v for v in used if v not in in_commands}
+    assert others <= {"CATHLAB_BIND", "CATHLAB_ROUTER_PORT", "CATHLAB_WEB_PORT", "CATHLAB_GRPC_PORT",
+                      "CATHLAB_UID", "CATHLAB_GID", "CATHLAB_CERTS"}, others
+
+
+@pytest.mark.parametrize(("var", "value", "service", "dest", "expected"), [
+    ("CATHLAB_DELAY_MS", "250", "slave", "delay_ms", 250.0),
+    ("CATHLAB_JITTER_MS", "3", "slave", "jitter_ms", 3.0),
+    ("CATHLAB_LOSS", "0.05", "slave", "loss", 0.05),
+    ("CATHLAB_TUNER", "zn", "tuner", "tuner", "zn"),
+    ("CATHLAB_DURATION", "7.5", "master", "duration", 7.5),
+    ("CATHLAB_DOMAIN", "lab2", "master", "domain", "lab2"),
+    ("CATHLAB_SCENARIO", "sine", "slave", "scenario", "sine"),
+])
+@pytest.mark.parametrize("profile", PROFILES)
+def test_a_variable_reaches_the_invocation(profile, var, value, service, dest, expected) -> None:
+    from cathlab.cli import build_parser
+
+    argv = argv_of(services(profile, {var: value})[service])
+    assert getattr(build_parser().parse_args(argv[1:]), dest) == expected
+
+
+def test_security_variables_are_read_by_the_cli(tmp_path: Path, monkeypatch) -> None:
+    """The secure services set CATHLAB_TLS_*/CATHLAB_USER/CATHLAB_PASSWORD_FILE; the CLI's
+    defaults come from them and make the session's SecurityConfig."""
+    from cathlab.certs import generate, security_config
+    from cathlab.cli import build_parser
+
+    certs = generate(tmp_path / "certs")
+    svc = services("secure")["master"]
+    for k, v in svc["environment"].items():
+        monkeypatch.setenv(k, v.replace("/run/cathlab/certs", str(certs / "master")))
+    args = build_parser().parse_args(argv_of(svc)[1:])
+    sec = security_config(args)
+    assert sec.user == "master" and sec.password == (certs / "master" / "password").read_text().strip()
+    assert sec.ca == str(certs / "master" / "ca.pem") and sec.key == str(certs / "master" / "key.pem")
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_published_ports_bind_loopback_by_default(profile: str) -> None:
+    published = 0
+    for name, s in services(profile).items():
+        for p in s.get("ports", []):
+            if isinstance(p, dict):
+                assert p.get("host_ip") == "127.0.0.1", (name, p)
+            else:
+                assert str(p).startswith("127.0.0.1:") and str(p).count(":") == 2, (name, p)
+            published += 1
+        assert "network_mode" not in s, name
+    assert published == 3  # router 7447, viewer web 9090 and gRPC 9876
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_every_service_that_needs_the_router_depends_on_it(profile: str) -> None:
+    for name, s in services(profile).items():
+        argv = argv_of(s)
+        needs = any("router:7447" in a for a in argv)
+        assert needs == (name in NODES), name
+        if needs:
+            cond = s["depends_on"]["router"]["condition"]
+            assert cond in ("service_healthy", "service_started"), (name, cond)
+
+
+def test_secure_profile_mounts_only_each_role_folder_and_never_the_ca_key() -> None:
+    svc = services("secure")
+    for name in ("router", *NODES):
+        mounts = [v for v in svc[name]["volumes"] if not v.startswith("recordings:")]
+        assert mounts == [f"./certs/{name}:/run/cathlab/certs:ro"], (name, mounts)
+        assert all("tls/" in a for a in argv_of(svc[name]) if "7447" in a), name
+    assert "--secure" in argv_of(svc["router"])
+
+
+def test_dockerfile() -> None:
+    text = (ROOT / "Dockerfile").read_text()
+    assert re.search(r"^FROM python:3\.11-slim\b", text, re.M)
+    assert "pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu" in text
+    assert text.index("torch==2.13.0") < text.index("-c constraints.txt")
+    assert re.search(r"^ENV .*MUJOCO_GL=(egl|disable)", text, re.M | re.S)
+    user = re.findall(r"^USER\s+(\S+)", text, re.M)
+    assert user and user[-1] not in ("root", "0")
+    assert dockerfile_entrypoint() == ["cathlab"]
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    for entry in (".venv", ".git", "certs", "**/*.pem", "recordings"):
+        assert entry in ignored, entry
+
+
+# -- cathlab certs -----------------------------------------------------------------------------
+
+def test_certs_files_permissions_and_chain(tmp_path: Path) -> None:
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    out = tmp_path / "certs"
+    r = subprocess.run([sys.executable, "-m", "cathlab", "certs", str(out)], capture_output=True,
+                       text=True, cwd=tmp_path, timeout=60)
+    assert r.returncode == 0, r.stderr
+    ca = x509.load_pem_x509_certificate((out / "ca" / "ca.pem").read_bytes())
+    assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+    for folder in ("router", *NODES):
+        d = out / folder
+        assert (d / "ca.pem").read_bytes() == (out / "ca" / "ca.pem").read_bytes()
+        cert = x509.load_pem_x509_certificate((d / "cert.pem").read_bytes())
+        cert.verify_directly_issued_by(ca)
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == folder
+        assert (d / "key.pem").stat().st_mode & 0o777 == 0o600
+        assert d.stat().st_mode & 0o777 == 0o700
+    assert (out / "ca" / "ca-key.pem").stat().st_mode & 0o777 == 0o600
+    san = x509.load_pem_x509_certificate((out / "router" / "cert.pem").read_bytes()) \
+        .extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert set(san.get_values_for_type(x509.DNSName)) >= {"localhost", "router"}
+    assert "127.0.0.1" in {str(ip) for ip in san.get_values_for_type(x509.IPAddress)}
+    users = dict(line.split(":", 1) for line in (out / "router" / "users.txt").read_text().split())
+    assert set(users) == set(NODES)
+    for role in NODES:
+        assert (out / role / "password").stat().st_mode & 0o777 == 0o600
+        assert users[role] == (out / role / "password").read_text().strip()
+    assert (out / "router" / "users.txt").stat().st_mode & 0o777 == 0o600
+    again = subprocess.run([sys.executable, "-m", "cathlab", "certs", str(out)], capture_output=True,
+                           text=True, cwd=tmp_path, timeout=60)
+    assert again.returncode == 2 and "refusing to replace the CA" in again.stderr
+
+
+def test_acl_rules_and_the_zenoh_keys_they_set(tmp_path: Path) -> None:
+    import zenoh
+
+    from cathlab.certs import generate
+    from net.security import SecurityConfig, acl_rules
+
+    acl = acl_rules(cert_names=True)
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    writes = {p["subjects"][0]: p["rules"] for p in acl["policies"] if p["id"].endswith("-own-keys")}
+    rules = {r["id"]: r for r in acl["rules"]}
+    assert rules[writes["master"][0]]["key_exprs"] == ["cathlab/*/master/**"]
+    assert rules[writes["tuner"][0]]["key_exprs"] == ["cathlab/*/tuner/**"]
+    assert {s["id"]: (s["usernames"], s["cert_common_names"]) for s in acl["subjects"]} == \
+        {r: ([r], [r]) for r in NODES}
+    certs = generate(tmp_path / "certs")
+    cfg = zenoh.Config()
+    SecurityConfig.router(certs / "router").apply(cfg, "router")
+    tls = json.loads(cfg.get_json("transport/link/tls"))
+    assert tls["listen_certificate"].endswith("router/cert.pem") and tls["enable_mtls"] is True
+    assert json.loads(cfg.get_json("transport/link/protocols")) == ["tls"]
+    assert json.loads(cfg.get_json("transport/auth/usrpwd/dictionary_file")).endswith("users.txt")
+    assert json.loads(cfg.get_json("access_control"))["policies"] == acl["policies"]
+    with pytest.raises(ValueError, match="give both or neither"):
+        SecurityConfig(cert=str(certs / "master" / "cert.pem"))
+
+
+# -- the services as local processes ---------------------------------------------------------
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Stack:
+    """The services of a profile as local processes: ``router`` -> 127.0.0.1, container ports ->
+    free local ports, mounts -> local folders; started in ``depends_on`` order."""
+
+    def __init__(self, profile: str, workdir: Path, env: dict[str, str]) -> None:
+        self.workdir = workdir
+        self.ports = {p: free_port() for p in CONTAINER_PORTS}
+        self.services = services(profile, env)
+        self.mounts = {"/data/recordings": str(workdir / "recordings")}
+        (workdir / "recordings").mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def local(self, text: str, mounts: dict[str, str]) -> str:
+        def endpoint(m: re.Match) -> str:
+            return f"127.0.0.1{m[2]}{self.ports[int(m[3])]}"
+
+        text = re.sub(r"\b(router|viewer|0\.0\.0\.0|127\.0\.0\.1)(['\"]?,\s*|:)(7447|9090|9876)\b",
+                      endpoint, text)
+        if text == "0.0.0.0":
+            return "127.0.0.1"
+        if text.isdigit() and int(text) in self.ports:
+            return str(self.ports[int(text)])
+        for inside, outside in sorted(mounts.items(), key=lambda kv: -len(kv[0])):
+            text = text.replace(inside, outside)
+        return text
+
+    def _mounts(self, s: dict) -> dict[str, str]:
+        mounts = dict(self.mounts)
+        for v in s.get("volumes", []):
+            src, dst = v.split(":")[:2]
+            if src.startswith(("./", "/")):
+                mounts[dst] = str((self.workdir / src).resolve()) if src.startswith("./") else src
+        return mounts
+
+    def start(self, name: str) -> subprocess.Popen:
+        s = self.services[name]
+        mounts = self._mounts(s)
+        for dep, spec in (s.get("depends_on") or {}).items():
+            if dep not in self.procs:
+                self.start(dep)
+            if spec["condition"] == "service_healthy":
+                self.wait_healthy(dep)
+        argv = [self.local(a, mounts) for a in local_exe(argv_of(s))]
+        env = {k: v for k, v in os.environ.items() if not k.startswith("CATHLAB_")}
+        env |= {k: self.local(str(v), mounts) for k, v in (s.get("environment") or {}).items()}
+        env["PYTHONUNBUFFERED"] = "1"
+        out, err = (self.workdir / f"{name}.out").open("w"), (self.workdir / f"{name}.err").open("w")
+        self.procs[name] = subprocess.Popen(argv, stdout=out, stderr=err, stdin=subprocess.DEVNULL,
+                                            cwd=self.workdir, env=env)
+        return self.procs[name]
+
+    def healthy(self, name: str) -> bool:
+        test = self.services[name]["healthcheck"]["test"]
+        assert test[0] == "CMD", test
+        argv = [self.local(a, {}) for a in local_exe(test[1:])]
+        return subprocess.run(argv, capture_output=True, timeout=30).returncode == 0
+
+    def wait_healthy(self, name: str, timeout: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not self.healthy(name):
+            assert self.procs[name].poll() is None, f"{name} exited:\n{self.stderr(name)}"
+            assert time.monotonic() < deadline, f"{name} not healthy in {timeout} s:\n{self.stderr(name)}"
+            time.sleep(0.2)
+
+    def stderr(self, name: str) -> str:
+        return (self.workdir / f"{name}.err").read_text()[-3000:]
+
+    def summary(self, name: str) -> dict:
+        for line in reversed((self.workdir / f"{name}.out").read_text().splitlines()):
+            try:
+                d = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if "signal" in d:
+                return d
+        raise AssertionError(f"{name} printed no summary:\n{self.stderr(name)}")
+
+    def stop(self) -> None:
+        for name in ("master", "slave", "tuner", "viewer", "router"):
+            p = self.procs.get(name)
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(timeout=5)
+
+
+def _demo(profile: str, tmp_path: Path, env: dict[str, str]) -> Stack:
+    stack = Stack(profile, tmp_path, env)
+    try:
+        master = stack.start("master")  # starts router (healthy), slave, tuner first
+        for name in NODES:
+            assert stack.healthy(name), f"{name} healthcheck failed"
+        assert master.wait(timeout=60) == 0, stack.stderr("master")
+    finally:
+        stack.stop()
+    m, s, t = (stack.summary(n) for n in ("master", "slave", "tuner"))
+    duration = float(env["CATHLAB_DURATION"])
+    assert m["setpoints_sent"] >= 0.8 * 100 * duration and m["states_received"] > 0
+    assert {"final_error_mm", "rms_error_mm", "iae_mm_s"} <= set(m), m
+    assert m["final_error_mm"]["mean"] < 0.2
+    assert s["setpoints_applied"] > 0, s                    # setpoints flow
+    assert s["gains_applied"] >= 1, s                       # gains arrive (from the tuner)
+    assert t["gains_published"] >= 1, t
+    assert 90 < s["latency_ms_p50"] < 140, s                 # CATHLAB_DELAY_MS=100 reached the slave
+    _check_recordings(stack, env.get("CATHLAB_RUN", "cathlab"))
+    return stack
+
+
+def _check_recordings(stack: Stack, run: str) -> None:
+    """Each node wrote /data/recordings/<run>.<role>.rrd (the volume), complete, one recording."""
+    from net.telemetry import read_recording_ids, verify_recording
+
+    ids = set()
+    for role in NODES:
+        path = stack.workdir / "recordings" / f"{run}.{role}.rrd"
+        verify_recording(path)
+        ids |= {str(i) for i in read_recording_ids(path)}
+    assert ids == {run}, ids
+
+
+@pytest.mark.slow
+def test_compose_demo_runs_end_to_end(tmp_path: Path) -> None:
+    _demo("plain", tmp_path, {"CATHLAB_DURATION": "4", "CATHLAB_DOMAIN": "t" + uuid.uuid4().hex[:10],
+                              "CATHLAB_RUN": "run-" + uuid.uuid4().hex[:6]})
+
+
+@pytest.mark.slow
+def test_secure_compose_demo_runs_end_to_end(tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "cathlab", "certs", "certs"], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=60)  # as DEPLOY.md says, on the host
+    assert r.returncode == 0, r.stderr
+    stack = _demo("secure", tmp_path, {"CATHLAB_DURATION": "4",
+                                       "CATHLAB_DOMAIN": "t" + uuid.uuid4().hex[:10]})
+    assert json.loads((tmp_path / "router.out").read_text().splitlines()[0])["secure"] is True
+    assert stack.summary("slave")["rejects"] == 0
+
+
+@pytest.mark.slow
+def test_viewer_service_serves_the_web_viewer(tmp_path: Path) -> None:
+    import urllib.request
+
+    stack = Stack("plain", tmp_path, {})
+    try:
+        stack.start("viewer")
+        stack.wait_healthy("viewer")
+        with urllib.request.urlopen(f"http://127.0.0.1:{stack.ports[9090]}/", timeout=5) as r:
+            assert r.status == 200
+        with socket.create_connection(("127.0.0.1", stack.ports[9876]), timeout=5):
+            pass  # the gRPC port the SDKs log to
+    finally:
+        stack.stop()
+
+
+def test_every_node_records_and_streams_to_the_viewer() -> None:
+    for profile in PROFILES:
+        for name, s in services(profile).items():
+            if name in NODES:
+                argv = argv_of(s)
+                assert argv[argv.index("--viewer") + 1] == "rerun+http://viewer:9876/proxy"
+                assert argv[argv.index("--record") + 1] == "/data/recordings/cathlab.rrd"
+                assert argv[argv.index("--recording-id") + 1] == "cathlab"
+                assert s["depends_on"]["viewer"]["condition"] == "service_healthy"
+
+
+# -- security on loopback, with the secure profile's configuration ----------------------------
+
+@pytest.fixture(scope="module")
+def secure_router(tmp_path_factory):
+    """The secure profile's router service as a local process; its certs made by cathlab certs."""
+    from cathlab.certs import generate
+
+    work = tmp_path_factory.mktemp("secure")
+    generate(work / "certs")
+    generate(work / "other")  # another CA, same layout
+    stack = Stack("secure", work, {"CATHLAB_DOMAIN": "t" + uuid.uuid4().hex[:10]})
+    try:
+        stack.start("router")
+        stack.wait_healthy("router")
+        yield stack
+    finally:
+        stack.stop()
+
+
+def _config(stack: Stack, role: str, *, certs: str = "certs", ca_from: str | None = None,
+            user: str | None = "", password: str | None = None, endpoint: str | None = None,
+            timeout: float = 2.0):
+    """A client's ZenohConfig built like the role's secure service (its environment and command),
+    with one thing changed."""
+    from cathlab.certs import security_config
+    from cathlab.cli import build_parser
+    from net import ZenohConfig
+    from net.security import SecurityConfig
+
+    s = stack.services[role]
+    folder = stack.workdir / certs / role
+    env = {k: v.replace("/run/cathlab/certs", str(folder)) for k, v in s["environment"].items()}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        args = build_parser().parse_args([stack.local(a, {}) for a in argv_of(s)[1:]])
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    sec = security_config(args)
+    changes: dict = {}
+    if ca_from is not None:
+        changes["ca"] = str(stack.workdir / ca_from / role / "ca.pem")
+    if user is None:
+        changes |= {"user": None, "password": None}
+    elif password is not None:
+        changes |= {"user": user or sec.user, "password": password}
+    fields = {k: getattr(sec, k) for k in ("ca", "cert", "key", "user", "password")} | changes
+    return ZenohConfig(mode="client", connect=(endpoint or args.connect[0],), connect_timeout_s=timeout,
+                       congestion_control="block", security=SecurityConfig(**fields)), args.domain
+
+
+def _refused(stack: Stack, role: str, **change) -> str:
+    import zenoh
+
+    from net import ZenohBus
+
+    cfg, _ = _config(stack, role, timeout=1.0, **change)
+    t0 = time.monotonic()
+    with pytest.raises(zenoh.ZError, match="Unable to connect to any of") as exc:
+        ZenohBus(cfg).close()
+    assert time.monotonic() - t0 < 10
+    return str(exc.value)
+
+
+@pytest.mark.slow
+def test_no_credentials_or_a_wrong_password_cannot_connect(secure_router) -> None:
+    _refused(secure_router, "master", user=None)                    # valid TLS, no user/password
+    _refused(secure_router, "master", password="not-the-password")  # valid TLS, wrong password
+    _refused(secure_router, "tuner", user="master", password="x")   # someone else's name
+
+
+@pytest.mark.slow
+def test_tls_with_another_ca_or_without_tls_is_refused(secure_router) -> None:
+    _refused(secure_router, "master", certs="other", ca_from="certs")  # client cert of another CA
+    _refused(secure_router, "master", ca_from="other")                 # router cert not trusted
+    port = secure_router.ports[7447]
+    _refused(secure_router, "master", endpoint=f"tcp/127.0.0.1:{port}")  # plain TCP to the router
+
+
+@pytest.mark.slow
+def test_only_the_master_puts_setpoints_and_only_the_tuner_gains(secure_router) -> None:
+    from net import AxisGains, Gains, Keys, Setpoint, ZenohBus, decode
+
+    cfg, domain = _config(secure_router, "slave")
+    keys = Keys(domain)
+    with ZenohBus(cfg) as slave:                      # stands in for the slave: slave's credentials
+        setpoints, gains = slave.subscribe(keys.setpoint), slave.subscribe(keys.gains)
+
+        def put_as(role: str, key: str, **change) -> tuple[bool, list[str]]:
+            """(whether the publisher saw the subscriber, the senders the subscriber got)."""
+            c, _ = _config(secure_router, role, **change)
+            with ZenohBus(c) as bus:
+                matching = bus.wait_matching(key, timeout_s=3)
+                for seq in range(20):
+                    msg = (Setpoint(x=1e-4, theta=0.0, seq=seq, sender=role, t=time.monotonic())
+                           if key == keys.setpoint else
+                           Gains(axial=AxisGains(kp=1.0, ki=0.5, kd=0.1), source=role, seq=seq,
+                                 sender=role, t=time.monotonic()))
+                    bus.publish(key, msg.encode())
+                    time.sleep(0.005)
+                time.sleep(0.5)
+            inbox = setpoints if key == keys.setpoint else gains
+            return matching, [decode(p).sender for p in inbox.drain(time.monotonic() + 1)]
+
+        # A valid role sees the subscriber (declarations reach it) but its puts are dropped.
+        assert put_as("tuner", keys.setpoint) == (True, [])
+        assert put_as("slave", keys.setpoint) == (True, [])
+        assert put_as("master", keys.gains) == (True, [])
+        # The tuner's certificate with the master's password connects, but matches no subject
+        # (user AND certificate name): default deny, it does not even see the subscriber.
+        pw = (secure_router.workdir / "certs" / "master" / "password").read_text().strip()
+        assert put_as("tuner", keys.setpoint, user="master", password=pw) == (False, [])
+        assert put_as("master", keys.setpoint) == (True, ["master"] * 20)
+        assert put_as("tuner", keys.gains) == (True, ["tuner"] * 20)
