@@ -404,8 +404,9 @@ class ZenohConfig:
     ``mode`` is ``"peer"``, ``"client"`` or ``"router"``. ``listen`` / ``connect`` are explicit
     endpoint lists (empty ``listen`` = listen nowhere, unlike Zenoh's all-interfaces default);
     ``router`` is an optional router endpoint added to ``connect``. Multicast scouting is off
-    unless ``multicast_scouting``. Opening waits up to ``connect_timeout_s`` for the endpoints,
-    then keeps retrying in the background (a node may start before its router). ``lease_s``
+    unless ``multicast_scouting``. Opening waits up to ``connect_timeout_s`` for the endpoints
+    (a node may start before its router) and fails after that; once connected, a lost router
+    is reconnected in the background (a restarted router is picked up). ``lease_s``
     sets ``transport/link/tx/lease`` (how fast a hung peer is declared gone; 'Zenoh's default is
     10 s). ``express`` sends each put without batching (lower latency). ``congestion_control`` is
     ``"drop"`` (default: a control loop must never block on a congested link, a late setpoint is
@@ -484,9 +485,9 @@ class ZenohConfig:
         config.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
         if self.lease_s is not None:
             config.insert_json5("transport/link/tx/lease", json.dumps(round(self.lease_s * 1e3)))
-        # Wait up to connect_timeout_s for the endpoints at open, then keep retrying in the
-        # background instead of failing: processes may start before their router, and a
-        # restarted router must be picked up again.
+        # Wait up to connect_timeout_s for the endpoints at open (processes may start before
+        # their router); exit_on_failure false keeps a connected session retrying when its
+        # router dies, so a restarted router is picked up again.
         timeout_ms = round(self.connect_timeout_s * 1e3)
         config.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms, "peer": timeout_ms}))
         config.insert_json5("connect/exit_on_failure", json.dumps({"client": False, "peer": False}))
