@@ -104,6 +104,11 @@ def run_lockstep(scenario: Scenario, *, tuner: Tuner | None = None, seed: int | 
     keys = Keys(scenario.network.domain)
     bus = LocalBus()
     core = SlaveCore.build(scenario.plant, ctl, seed=seed)
+    if scenario.network.topology == "master":
+        # The PID runs where the operator is: the master<->slave links sit inside the loop and
+        # the setpoints (local to the PID) cross no network.
+        core.set_loop_channels(feedback=ch["slave_to_master"], command=ch["master_to_slave"])
+        ch["master_to_slave"] = ch["slave_to_master"] = None
     slave = SlaveNode(core, bus, keys, state_hz=scenario.network.state_hz, safety=scenario.safety,
                       setpoint_channel=ch["master_to_slave"], gains_channel=ch["tuner_to_slave"],
                       telemetry=telemetry)

@@ -24,7 +24,7 @@ from typing import Any
 from master.setpoints import SetpointError, SetpointSource, make_source
 from net import Impairments
 from sim import AxisParams, BacklashParams, PlantParams, SensorParams
-from sim.params import VARIANTS
+from sim.params import VARIANTS, FlexibleParams
 from slave import ControllerConfig, GainBounds, Gains
 from slave.pid import BASE_GAINS
 from slave.safety import SafetyConfig
@@ -124,9 +124,17 @@ def _plant(t: _Table) -> PlantParams:
                 f"(got {variant!r})"
             )
         backlash = _dataclass_from(BacklashParams, t.sub("backlash"), base.backlash)
+    flexible = base.flexible
+    if t.has("flexible"):
+        if variant != "flexible":
+            raise ScenarioError(
+                f"{t.key('flexible')}: only allowed with plant.variant = \"flexible\" "
+                f"(got {variant!r})"
+            )
+        flexible = _dataclass_from(FlexibleParams, t.sub("flexible"), base.flexible)
     t.done()
     return PlantParams(variant=variant, axial=axial, rotation=rotation, backlash=backlash,
-                       sensor=sensor, timestep=timestep)
+                       sensor=sensor, timestep=timestep, flexible=flexible)
 
 
 def _gains(t: _Table, default: Gains, bounds: GainBounds) -> Gains:
@@ -194,6 +202,10 @@ class NetworkConfig:
     slave_to_tuner: Impairments = field(default_factory=Impairments)
     state_hz: float = 100.0
     domain: str = "cathlab"
+    #: Where the PID sits: "slave" (the card: the loop is local, the network delays the
+    #: setpoints and gains) or "master" (the systems the paper cites: the loop closes across
+    #: the network, so master_to_slave delays the commands and slave_to_master the feedback).
+    topology: str = "slave"
 
     def impairments(self, direction: str) -> Impairments:
         return getattr(self, direction)
@@ -219,6 +231,7 @@ def _safety(t: _Table, bounds: GainBounds) -> SafetyConfig:
 def _network(t: _Table) -> NetworkConfig:
     state_hz = t.num("state_hz", 100.0, 0.1, 1000.0, "Hz")
     domain = t.text("domain", "cathlab")
+    topology = t.text("topology", "slave", ("slave", "master"))
     dirs = {}
     for d in DIRECTIONS:
         table = t.raw(d, {})
@@ -229,7 +242,7 @@ def _network(t: _Table) -> NetworkConfig:
                 "Impairments:", f"network.{d}:")
             raise ScenarioError(msg) from None
     t.done()
-    return NetworkConfig(state_hz=state_hz, domain=domain, **dirs)
+    return NetworkConfig(state_hz=state_hz, domain=domain, topology=topology, **dirs)
 
 
 @dataclass(frozen=True)

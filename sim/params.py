@@ -17,11 +17,17 @@ The rotation axis is the axial model mapped millimetre -> degree (inertia, dampi
 scaled by (180/pi)/1000, torque limit numerically equal), so that the same gain set gives the same
 normalised response on both axes, as the paper's single pair of gain bounds implies.
 
+The ``flexible`` variant keeps the carriage, motor and Eq. 1 numbers of the rigid plant and
+pushes a flexible catheter (a MuJoCo ``flexcomp`` rod, :class:`FlexibleParams`) through a curved
+vessel with wall friction; it runs at a finer physics step than the other variants.
+
 Example:
     >>> from sim.params import PlantParams
     >>> p = PlantParams.for_variant("backlash")
     >>> p.backlash.half_width_m
     2.5e-05
+    >>> PlantParams.for_variant("flexible").flexible.n_vertices
+    16
 """
 
 from __future__ import annotations
@@ -29,8 +35,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-#: Variants selectable by name. ``flexible`` arrives with the experiments issue.
-VARIANTS = ("rigid", "friction", "backlash")
+#: Variants selectable by name.
+VARIANTS = ("rigid", "friction", "backlash", "flexible")
 
 #: Factor that maps an axial quantity per millimetre onto the rotation axis per degree.
 MM_TO_DEG = (180.0 / math.pi) / 1000.0
@@ -104,6 +110,102 @@ class BacklashParams:
 
 
 @dataclass(frozen=True)
+class FlexibleParams:
+    """A flexible catheter pushed by the carriage through a curved vessel (``flexible`` variant).
+
+    The catheter is clamped in the carriage, runs straight for ``straight_length`` and then
+    follows a planar bend of ``bend_radius`` over ``bend_angle`` inside a lumen of half-width
+    ``lumen_radius``. It is straight when unloaded, so inside the bend it presses on the walls
+    and their friction makes the tip lag the carriage: the hysteresis of a real catheter.
+    """
+
+    length: float = spec(
+        0.3, 0.0, 2.0, "m", lo_open=True,
+        why="catheter from the drive to the tip; a patient's working length is ~1 m, 0.3 m keeps "
+        "the rod small while still spanning the straight run and the bend",
+    )
+    n_vertices: float = spec(
+        16, 3, 64, "count",
+        why="vertices of the rod (an integer): 15 elements of 20 mm resolve the bend's curvature "
+        "with the tip's contact points; cost grows linearly with it",
+    )
+    diameter: float = spec(
+        2e-3, 0.0, 0.01, "m", lo_open=True,
+        why="6 Fr (2 mm) outer diameter, a common diagnostic / guiding catheter size",
+    )
+    young: float = spec(
+        1e8, 0.0, 1e11, "Pa", lo_open=True,
+        why="effective Young's modulus of the polymer shaft, 100 MPa: between Pebax 40D and 55D "
+        "(braided shafts sit here); flexural rigidity E pi d^4/64 ~ 8e-5 N m^2",
+    )
+    mass: float = spec(
+        1e-3, 0.0, 1.0, "kg", lo_open=True,
+        why="2 mm x 0.3 m of polymer (~1100 kg/m^3) with saline in its lumen, about 1 g",
+    )
+    damping: float = spec(
+        5e-4, 0.0, 0.1, "s",
+        why="Rayleigh (stiffness-proportional) damping of the polymer and the blood around it: "
+        "damping ratio ~0.25 on the rod's fastest bending modes (~1e3 rad/s), none on the "
+        "~1 Hz loop; 10x more over-damps the rod in contact into slow (~1 s) creep",
+    )
+    wall_friction: float = spec(
+        0.15, 0.0, 2.0, "",
+        why="Coulomb friction coefficient of catheter on vessel wall: ~0.05 for hydrophilic coatings, "
+        "0.1-0.4 for uncoated polymer on endothelium",
+    )
+    lumen_radius: float = spec(
+        1.5e-3, 0.0, 0.05, "m", lo_open=True,
+        why="half-width of the vessel lumen, a 3 mm (coronary-sized) vessel: 0.5 mm of play each "
+        "side of a 6 Fr catheter, which it takes up by snaking before the tip moves (~0.1 mm of "
+        "lost motion at the carriage)",
+    )
+    bend_radius: float = spec(
+        0.08, 0.0, 1.0, "m", lo_open=True,
+        why="radius of the vessel's bend; the aortic arch is ~0.04 m, the iliac-aortic path "
+        "is gentler, 0.08 m sits between",
+    )
+    bend_angle: float = spec(
+        math.pi, 0.0, 1.5 * math.pi, "rad", lo_open=True,
+        why="the bend turns 180 degrees like the aortic arch; the tip starts ~110 degrees in, "
+        "with room to advance",
+    )
+    straight_length: float = spec(
+        0.15, 0.0, 2.0, "m", lo_open=True,
+        why="catheter between the drive and the start of the bend (introducer sheath and the "
+        "straight femoral-iliac run); the rest of the catheter lies in the bend",
+    )
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.n_vertices != int(self.n_vertices):
+            raise ValueError(
+                f"FlexibleParams.n_vertices = {self.n_vertices!r}: expected an integer in [3, 64]"
+            )
+        if not self.straight_length < self.length:
+            raise ValueError(
+                f"FlexibleParams.straight_length = {self.straight_length!r}: expected < length = "
+                f"{self.length!r} m (the catheter's tip must reach into the bend)"
+            )
+        if not self.diameter / 2 < self.lumen_radius:
+            raise ValueError(
+                f"FlexibleParams.lumen_radius = {self.lumen_radius!r}: expected > diameter / 2 = "
+                f"{self.diameter / 2!r} m (the catheter must fit in the vessel)"
+            )
+        if not self.lumen_radius < 0.5 * self.bend_radius:
+            raise ValueError(
+                f"FlexibleParams.bend_radius = {self.bend_radius!r}: expected > 2 * lumen_radius = "
+                f"{2 * self.lumen_radius!r} m (the bend's inner wall must not fold over)"
+            )
+        min_angle = (self.length - self.straight_length) / (0.95 * self.bend_radius)
+        if not self.bend_angle > min_angle:
+            raise ValueError(
+                f"FlexibleParams.bend_angle = {self.bend_angle!r}: expected > {min_angle:.4g} rad "
+                "= (length - straight_length) / (0.95 bend_radius), so that the catheter in the "
+                "bend stays inside the vessel with room to advance"
+            )
+
+
+@dataclass(frozen=True)
 class SensorParams:
     """Encoder model: quantisation then additive Gaussian noise, seeded."""
 
@@ -123,7 +225,7 @@ class SensorParams:
 
 @dataclass(frozen=True)
 class PlantParams:
-    """The whole slave device: axes, optional backlash tip, sensors, integration step."""
+    """The whole slave device: axes, optional backlash tip or flexible catheter, sensors, step."""
 
     variant: str = "rigid"
     axial: AxisParams = field(default_factory=AxisParams)
@@ -133,13 +235,21 @@ class PlantParams:
     timestep: float = spec(
         1e-3, 0.0, 0.01, "s", lo_open=True,
         why="physics step; the slowest plant pole is ~0.5 s and the fastest (backlash link) "
-        "~200 rad/s, so 1 ms is accurate with implicit damping",
+        "~200 rad/s, so 1 ms is accurate with implicit damping (flexible: 0.25 ms, for the "
+        "catheter's stick-slip on the vessel walls)",
     )
+    flexible: FlexibleParams | None = None
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(
                 f"plant.variant = {self.variant!r}: expected one of {', '.join(VARIANTS)}"
+            )
+        if (self.flexible is not None) != (self.variant == "flexible"):
+            raise ValueError(
+                f"plant.flexible = {self.flexible!r}: expected catheter parameters exactly when "
+                f"plant.variant = \"flexible\" (got variant {self.variant!r}); build it with "
+                "PlantParams.for_variant(\"flexible\")"
             )
         check_fields(self)
 
@@ -170,6 +280,11 @@ class PlantParams:
             axial = replace(axial, frictionloss=0.1)
         if name == "backlash" and backlash is None:
             backlash = BacklashParams()
+        if name == "flexible":
+            overrides.setdefault("flexible", FlexibleParams())
+            # Stick-slip on the walls is step-sensitive: on a 1 mm PID ramp the tip at 0.25 ms
+            # agrees with 0.125 ms to ~3 um, at 0.5 or 1 ms it is ~25 um off. 4 steps per tick.
+            overrides.setdefault("timestep", 2.5e-4)
         return cls(variant=name, axial=axial, backlash=backlash, **overrides)
 
 

@@ -4,6 +4,10 @@ Callers never index ``qpos``: they ask for ``carriage_position()``, ``tip_positi
 One control step (``step()``) advances physics by ``n_substeps`` MuJoCo steps; the ratio of the
 control period to the physics timestep must be an integer, else construction raises.
 
+On the ``flexible`` variant the catheter is threaded along the vessel and let settle once, at
+construction, with the carriage held at the origin; ``reset()`` returns to that settled state,
+and ``tip_position()`` is the arc length the tip has advanced along the vessel since then.
+
 Example:
     >>> from sim import Plant, PlantParams
     >>> plant = Plant(PlantParams.for_variant("rigid"), control_dt=1e-3, seed=0)
@@ -20,10 +24,16 @@ import math
 import mujoco
 import numpy as np
 
-from sim.mjcf import build_mjcf
+from sim.mjcf import CATHETER, build_mjcf, vessel_path
 from sim.params import PlantParams
 
 _NOISE_BLOCK = 4096
+
+#: Settling time of the threaded catheter: after 0.3 s at rest the tip drifts by ~1 um/s (a
+#: longer settle barely improves on that and every Plant construction pays for it).
+_SETTLE_S = 0.3
+#: What the settled state keeps: positions, velocities, motor state, the rod's reference frames.
+_REST_STATE = mujoco.mjtState.mjSTATE_PHYSICS | mujoco.mjtState.mjSTATE_WARMSTART
 
 
 def substeps(control_dt: float, timestep: float) -> int:
@@ -90,8 +100,45 @@ class Plant:
         self._act = self.data.act
         self._u_x_max = params.axial.force_limit
         self._u_th_max = params.rotation_axis.force_limit
+        self._rest_state: np.ndarray | None = None
+        self._path = None
+        if params.flexible is not None:
+            self._init_catheter()
         self.seed(seed)
         self.reset()
+
+    def _init_catheter(self) -> None:
+        """Thread the catheter along the vessel, let it settle on the walls, keep that state."""
+        m, d, f = self.model, self.data, self.params.flexible
+        n = int(f.n_vertices)
+        path = vessel_path(f)
+        bid = lambda i: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{CATHETER}_{i}")  # noqa: E731
+        # Vertex bodies are children of the carriage with x, y slides along the world axes (the
+        # carriage only translates), so the tip's world position is read from qpos, no kinematics.
+        tip = bid(n - 1)
+        self._q_tip_xy = int(m.jnt_qposadr[m.body_jntadr[tip]])
+        self._tip_body_xy = (float(m.body_pos[tip][0]), float(m.body_pos[tip][1]))
+        self._path = path
+        mujoco.mj_resetData(m, d)
+        spacing = f.length / (n - 1)
+        for i in range(2, n):  # 0 and 1 are clamped in the carriage
+            b = bid(i)
+            q = int(m.jnt_qposadr[m.body_jntadr[b]])
+            x, y = path.point(i * spacing)
+            d.qpos[q] = x - m.body_pos[b][0]
+            d.qpos[q + 1] = y - m.body_pos[b][1]
+        mujoco.mj_forward(m, d)
+        # The straight rod presses on the walls of the bend; hold the carriage (brake on while
+        # the catheter is threaded) until the rod is at rest, then keep that as the rest state.
+        for _ in range(round(_SETTLE_S / self.control_dt)):
+            self.step()
+            d.qpos[self._q_x] = d.qvel[self._v_x] = 0.0
+            d.qpos[self._q_th] = d.qvel[self._v_th] = 0.0
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(m, d)
+        self._rest_state = np.empty(mujoco.mj_stateSize(m, _REST_STATE))
+        mujoco.mj_getState(m, d, self._rest_state, _REST_STATE)
+        self._tip_rest = self._catheter_tip_arc()
 
     # -- lifecycle -------------------------------------------------------------------------
     def seed(self, seed: int) -> None:
@@ -103,8 +150,10 @@ class Plant:
         self.rotation_encoder = Encoder(sp.rotation_resolution, sp.rotation_noise_std, rr)
 
     def reset(self) -> None:
-        """Back to rest at the origin, motors off, time zero."""
+        """Back to rest at the origin, motors off, time zero (flexible: the settled catheter)."""
         mujoco.mj_resetData(self.model, self.data)
+        if self._rest_state is not None:
+            mujoco.mj_setState(self.model, self.data, self._rest_state, _REST_STATE)
         mujoco.mj_forward(self.model, self.data)
 
     # -- commands --------------------------------------------------------------------------
@@ -146,10 +195,21 @@ class Plant:
         return float(self._qvel[self._v_th])
 
     def tip_position(self) -> float | None:
-        """Catheter tip position (m) on the ``backlash`` variant; ``None`` where there is no tip."""
+        """Catheter tip position (m): on ``backlash`` the tip slide, on ``flexible`` the arc length
+        the distal vertex has advanced along the vessel since rest (positive inwards, like the
+        carriage); ``None`` where there is no tip."""
         if self._q_tip < 0:
-            return None
+            if self._path is None:
+                return None
+            return self._catheter_tip_arc() - self._tip_rest
         return float(self._qpos[self._q_tip])
+
+    def _catheter_tip_arc(self) -> float:
+        """Arc length (m) along the vessel of the catheter's distal vertex, from qpos."""
+        q, i = self._qpos, self._q_tip_xy
+        x = q[self._q_x].item() + self._tip_body_xy[0] + q[i].item()
+        y = self._tip_body_xy[1] + q[i + 1].item()
+        return self._path.arc_length(x, y)
 
     def motor_forces(self) -> tuple[float, float]:
         """Force/torque the motors deliver now (after the motor lag), N and N m."""

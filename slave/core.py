@@ -78,6 +78,10 @@ class SlaveCore:
         self.last_measurement = (0.0, 0.0)
         #: Multiplies the motor commands: 1 normally, ramped to 0 by a safety stop.
         self.output_scale = 1.0
+        self._feedback = None  # networked-loop channels (set_loop_channels)
+        self._command = None
+        self._fb_latest = (0.0, 0.0)
+        self._cmd_latest = (0.0, 0.0)
 
     @classmethod
     def build(
@@ -120,6 +124,17 @@ class SlaveCore:
             return self.pid_rotation
         raise ValueError(f"axis {axis!r}: expected one of {', '.join(AXES)}")
 
+    def set_loop_channels(self, feedback, command) -> None:
+        """Put the network *inside* the loop (the master-side PID of the systems the paper cites):
+        each measurement crosses ``feedback`` (slave -> master) before the PID sees it and each
+        command crosses ``command`` (master -> slave) before the motor gets it; the PID uses the
+        newest measurement that has arrived and the motor holds the newest command (a lost or
+        late sample holds the previous one). Channels are :class:`net.Channel` models run on the
+        core's own tick clock; ``None`` leaves that path direct.
+        """
+        self._feedback = feedback
+        self._command = command
+
     def reset(self) -> None:
         """Plant to rest, controllers cleared, setpoints zero (gains kept)."""
         self.plant.reset()
@@ -127,6 +142,7 @@ class SlaveCore:
         self.pid_rotation.reset()
         self.sp_axial = self.sp_rotation = 0.0
         self._pending = (0.0, 0.0)
+        self._fb_latest = self._cmd_latest = (0.0, 0.0)
         self.ticks = 0
 
     # -- the loop --------------------------------------------------------------------------
@@ -135,12 +151,26 @@ class SlaveCore:
         plant = self.plant
         x, th = plant.measure()
         self.last_measurement = (x, th)
+        fb = self._feedback
+        if fb is not None:
+            now = self.ticks * plant.control_dt
+            fb.offer((x, th), now)
+            for sample in fb.release(now):
+                self._fb_latest = sample
+            x, th = self._fb_latest
         ux = self.pid_axial.update(self.sp_axial, x)
         ut = self.pid_rotation.update(self.sp_rotation, th)
         scale = self.output_scale
         if scale != 1.0:
             ux *= scale
             ut *= scale
+        cmd = self._command
+        if cmd is not None:
+            now = self.ticks * plant.control_dt
+            cmd.offer((ux, ut), now)
+            for sample in cmd.release(now):
+                self._cmd_latest = sample
+            ux, ut = self._cmd_latest
         if self.delay_ticks:
             px, pt = self._pending
             plant.apply(px, pt)

@@ -82,3 +82,20 @@ def test_unknown_tuner_lists_known_ones():
 
     with pytest.raises(ValueError, match="expected one of fixed"):
         make_tuner("magic")
+
+
+def test_master_topology_puts_the_network_inside_the_loop():
+    """With the PID on the master side, 2 x 50 ms in the loop destabilises the base gains,
+    while the card's topology (PID on the slave) only sees the setpoints late."""
+    base = ["setpoints.count=6", "network.master_to_slave.delay_s=0.05",
+            "network.slave_to_master.delay_s=0.05"]
+    card = run_lockstep(load_scenario(SCENARIOS / "paper.toml", overrides=base)).summary()
+    loop = run_lockstep(load_scenario(SCENARIOS / "paper.toml",
+                                      overrides=[*base, "network.topology=master"])).summary()
+    none = run_lockstep(load_scenario(SCENARIOS / "paper.toml",
+                                      overrides=["setpoints.count=6", "network.topology=master"]))
+    assert card["max_error_mm"] < 0.5
+    assert loop["max_error_mm"] > 10 * card["max_error_mm"]
+    # with no impairment the two topologies are the same loop
+    plain = run_lockstep(load_scenario(SCENARIOS / "paper.toml", overrides=["setpoints.count=6"]))
+    assert (none.carriage == plain.carriage).all()
