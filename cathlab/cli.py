@@ -98,7 +98,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
         scenario = _load(args)
         print(f"cathlab demo --lockstep: {scenario.description or scenario.name}")
-        print(format_table(run_lockstep(scenario, seed=args.seed).summary()))
+        tuner = _tuner_for(args, scenario)
+        print(format_table(run_lockstep(scenario, tuner=tuner, seed=args.seed).summary()))
         return 0
     import tempfile
 
@@ -119,8 +120,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
           f"delay {args.delay_ms or 0:g} ms, jitter {args.jitter_ms or 0:g} ms, "
           f"loss {args.loss or 0:g}); Ctrl-C stops")
     with tempfile.TemporaryDirectory(prefix="cathlab-demo-") as tmp:
+        tuner_args = ["--policy", str(args.policy)] if args.policy else []
         results = run_demo(str(resolve_scenario(args.scenario)), overrides=args.set or [],
-                           net_args=net_args, tuner=args.tuner, duration=args.duration,
+                           net_args=net_args, tuner=args.tuner, tuner_args=tuner_args,
+                           duration=args.duration,
                            workdir=Path(tmp), live=sys.stdout.isatty() or args.live,
                            record=Path(args.record) if args.record else None,
                            viewer=args.viewer)
@@ -147,6 +150,43 @@ def cmd_demo(args: argparse.Namespace) -> int:
               f"(lateness p99 {slave['lateness_us_p99']:.0f} us)")
     if args.record:
         print(f"recording: {args.record}  (open it with: cathlab view {args.record})")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import time as _time
+
+    from tuner.drl import DrlConfig
+    from tuner.drl.policy import save_policy
+    from tuner.drl.train import evaluate, from_scenario, save_curves, train
+
+    scenario = _load(args)
+    config, env_kwargs = from_scenario(scenario, DrlConfig())
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        out.parent.mkdir(parents=True, exist_ok=True)
+    print(f"training the DRL tuner on {scenario.name}: {args.episodes} episodes x {args.steps} "
+          f"steps, seed {args.seed}", file=sys.stderr)
+    t0 = _time.perf_counter()
+    agent, metrics = train(config, env_kwargs, seed=args.seed, episodes=args.episodes,
+                           steps=args.steps, progress=not args.quiet)
+    wall = _time.perf_counter() - t0
+    held = evaluate(agent, env_kwargs, seed=args.seed + 10_000, episodes=args.eval_episodes,
+                    config=config)
+    base = evaluate(None, env_kwargs, seed=args.seed + 10_000, episodes=args.eval_episodes,
+                    config=config)
+    meta = {"scenario": scenario.name, "command": " ".join(["cathlab", *sys.argv[1:]]),
+            "training": {"episodes": args.episodes, "steps": args.steps, "wall_s": wall,
+                         "metrics": metrics},
+            "evaluation": {"seed": args.seed + 10_000, "episodes": args.eval_episodes,
+                           "final_error_mm_mean": held.mean_mm, "final_error_mm_std": held.std_mm,
+                           "base_gains_final_error_mm_mean": base.mean_mm}}
+    save_policy(agent, out, meta)
+    png = save_curves(metrics, out.with_suffix(".png"), title=f"{scenario.name}, seed {args.seed}")
+    print(f"saved {out} and {png} ({wall:.1f} s of training)")
+    print(f"held-out final error: {held.mean_mm:.4f} +- {held.std_mm:.4f} mm "
+          f"(base gains {base.mean_mm:.4f} mm)")
+    print(f"use it: cathlab run {args.scenario} --tuner drl --policy {out}")
     return 0
 
 
@@ -284,6 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--jitter-dist", choices=("uniform", "normal", "pareto"))
     d.add_argument("--loss", type=float, help="Bernoulli loss probability on received messages")
     d.add_argument("--tuner", choices=known_tuners(), help="tuner to use")
+    d.add_argument("--policy", type=Path, metavar="FILE", help="policy file for --tuner drl")
     d.add_argument("--seed", type=int, help="seed (lockstep only)")
     d.add_argument("--lockstep", action="store_true",
                    help="run the scenario in one process on a virtual clock instead")
@@ -291,6 +332,18 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--record", metavar="FILE.rrd", help="write one Rerun recording of all processes")
     d.add_argument("--viewer", metavar="URL", help="stream to a live Rerun viewer (gRPC URL)")
     d.set_defaults(func=cmd_demo)
+
+    tr = sub.add_parser("train", help="train the paper's DRL tuner and save a policy file")
+    scenario_args(tr, optional=True)
+    tr.add_argument("--episodes", type=int, default=20, help="episodes (paper: 20)")
+    tr.add_argument("--steps", type=int, default=100, help="tuning steps per episode (paper: 100)")
+    tr.add_argument("--seed", type=int, default=0, help="seed (training is deterministic on CPU)")
+    tr.add_argument("--out", default="policies/drl.pt", metavar="FILE.pt",
+                    help="policy file (curves go to FILE.png)")
+    tr.add_argument("--eval-episodes", type=int, default=3,
+                    help="held-out evaluation episodes after training (default 3)")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=cmd_train, tuner_override=False)
 
     v = sub.add_parser("view", help="open a Rerun recording in the viewer")
     v.add_argument("file", help="a .rrd file")
@@ -337,6 +390,12 @@ def build_parser() -> argparse.ArgumentParser:
                             help="wait up to S seconds for a slave before starting (default 10)")
         if role == "tuner":
             sp.add_argument("--tuner", choices=known_tuners(), help="tuner (overrides tuner.name)")
+            sp.add_argument("--policy", type=Path, metavar="FILE", help="policy file for --tuner drl")
+            sp.add_argument("--online", action="store_true",
+                            help="drl: keep learning from live transitions")
+            sp.add_argument("--checkpoint", type=Path, metavar="FILE",
+                            help="drl --online: checkpoint the policy here (atomically)")
+            sp.add_argument("--gains", type=Path, metavar="FILE", help="gains saved by cathlab tune")
         sp.set_defaults(func=func)
 
     ro = sub.add_parser("router", help="run a Zenoh router (from Python; no zenohd needed)")

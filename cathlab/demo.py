@@ -61,6 +61,7 @@ class Demo:
     net_args: list[str] = field(default_factory=list)
     tuner: str | None = None
     duration: float = 20.0
+    tuner_args: list[str] = field(default_factory=list)
     record: Path | None = None
     viewer: str | None = None
     recording_id: str = ""
@@ -99,7 +100,7 @@ class Demo:
             time.sleep(0.05)  # wait for its "up" line: clients then connect at once
         self._start("slave", [self.scenario, *sets, *common, *self.net_args])
         tuner = ["--tuner", self.tuner] if self.tuner else []
-        self._start("tuner", [self.scenario, *sets, *common, *tuner])
+        self._start("tuner", [self.scenario, *sets, *common, *tuner, *self.tuner_args])
         self._start("master", [self.scenario, *sets, *common, "--duration", str(self.duration)])
 
     def child(self, role: str) -> Child:
@@ -134,7 +135,8 @@ def _status_line(st: State, lat_ms: float) -> str:
 
 def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner: str | None,
              duration: float, workdir: Path, live: bool = True, record: Path | None = None,
-             viewer: str | None = None) -> dict[str, dict | None]:
+             viewer: str | None = None, tuner_args: list[str] | None = None,
+             ) -> dict[str, dict | None]:
     """Run the multi-process demo; return each process' summary (``None`` if it printed none).
 
     With ``record``, every process writes its part of one recording (same recording id, one
@@ -142,8 +144,9 @@ def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner:
     """
     from net.telemetry import merge_recordings, new_recording_id, role_path
 
-    demo = Demo(scenario, workdir, overrides, net_args, tuner, duration, record=record,
-                viewer=viewer, recording_id=new_recording_id(), time_origin=time.monotonic())
+    demo = Demo(scenario, workdir, overrides, net_args, tuner, duration,
+                tuner_args=list(tuner_args or []), record=record, viewer=viewer,
+                recording_id=new_recording_id(), time_origin=time.monotonic())
     stop = StopFlag()
     demo.start()
     try:

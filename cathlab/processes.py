@@ -289,7 +289,9 @@ def run_tuner(scenario: Scenario, args: argparse.Namespace) -> int:
     stop = StopFlag()
     keys = _keys(scenario, args)
     tuner = build_tuner(args.tuner or scenario.tuner.name, scenario,
-                        gains_file=getattr(args, "gains", None), policy=getattr(args, "policy", None))
+                        gains_file=getattr(args, "gains", None), policy=getattr(args, "policy", None),
+                        online=getattr(args, "online", False),
+                        checkpoint=getattr(args, "checkpoint", None), fallback=True)
     ctl = scenario.controller
     tel = open_telemetry(args, "tuner")
     with tel, ZenohBus(zenoh_config(args)) as bus:

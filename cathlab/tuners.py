@@ -135,7 +135,8 @@ def _checked(gains: dict[str, Gains], scenario: Scenario, path: Path) -> dict[st
 
 
 def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None,
-                policy: Path | None = None, online: bool = False) -> Tuner:
+                policy: Path | None = None, online: bool = False,
+                checkpoint: Path | None = None, fallback: bool = False) -> Tuner:
     """The tuner ``name`` set up for ``scenario``.
 
     ``zn`` and ``optimal`` use a saved gains file (``gains_file``, else the default
@@ -150,10 +151,23 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
         b = scenario.tuner.bounds
         return make_tuner("fuzzy", bounds=(b.lo, b.hi))
     if name == "drl":
+        from tuner.drl import PolicyError
+        from tuner.drl.tuner import DrlTuner
+
         if policy is None:
             raise ScenarioError("tuner 'drl' needs a policy file: --policy FILE (e.g. "
                                 "policies/paper-drl.pt)")
-        return make_tuner("drl", policy=policy, online=online)
+        kw = {"online": online}
+        if online and checkpoint is not None:
+            kw.update(checkpoint_every=10, checkpoint_path=checkpoint)
+        if fallback:  # a live tuner process: log and fall back to fixed gains, never garbage
+            ctl = scenario.controller
+            return DrlTuner.or_fallback(policy, {"axial": ctl.axial, "rotation": ctl.rotation},
+                                        **kw)
+        try:
+            return DrlTuner(policy, **kw)
+        except PolicyError as exc:
+            raise ScenarioError(str(exc)) from None
     if name in ("zn", "optimal"):
         saved = default_gains_path(scenario, name)
         if saved.is_file():

@@ -33,3 +33,8 @@ def _register_envs() -> None:
 
 
 _register_envs()
+
+# The DRL tuner: importing it is cheap (torch loads only when a policy file is read).
+from tuner.drl.tuner import DrlTuner  # noqa: E402
+
+register(DrlTuner.name, DrlTuner)

@@ -1,0 +1,178 @@
+"""Every hyper-parameter of the paper's DQN agent in one validated dataclass.
+
+Defaults are the paper's values where it gives one (Omisore et al., Sec. III-B/C/D); where it
+gives none, the default is stated with its reason in :mod:`tuner.drl` (the package docstring
+lists every ambiguity and the reading chosen).
+
+Example:
+    >>> cfg = DrlConfig()
+    >>> cfg.gamma, cfg.batch_size, cfg.episodes, cfg.steps, cfg.gain_bounds
+    (0.85, 32, 20, 100, (0.01, 1.0))
+    >>> DrlConfig.from_dict(cfg.to_dict()) == cfg
+    True
+    >>> DrlConfig(gamma=1.0)
+    Traceback (most recent call last):
+    ...
+    ValueError: DrlConfig.gamma = 1.0: expected a discount in [0, 1)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+#: Losses the learner can minimise on the TD error.
+LOSSES = ("huber", "mse")
+#: Start-gain choices of the tuning env (``tuner.env.BASE_GAIN_CHOICES``).
+BASE_GAINS = ("random", "paper")
+
+
+def _int(name: str, v: Any, lo: int, hi: int | None = None) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or v < lo or (hi is not None and v > hi):
+        rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
+        raise ValueError(f"DrlConfig.{name} = {v!r}: expected an integer {rng}")
+
+
+def _num(name: str, v: Any, what: str, ok: bool) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not ok:
+        raise ValueError(f"DrlConfig.{name} = {v!r}: expected {what}")
+
+
+@dataclass(frozen=True)
+class DrlConfig:
+    """Hyper-parameters of the DQN agent, its networks and its training run.
+
+    Attributes:
+        episodes: training episodes (paper: 20).
+        steps: tuning steps per episode (paper: 100 "step units").
+        gain_bounds: ``(kmin, kmax)`` of every gain (paper: [1e-2, 1.0]).
+        base_gains: start gains of each training episode: ``"random"`` (paper: uniform within
+            the bounds) or ``"paper"`` ((1.2, 1.0, 0.01) clipped into the bounds).
+        zero_first: tuning turns per episode with setpoint 0 (paper: 10).
+        gamma: discount (paper: 0.85).
+        batch_size: minibatch (paper: 32).
+        replay_capacity: transitions kept, most recent first out last (paper: "bounded").
+        learning_starts: transitions collected before the first gradient step.
+        train_every: env steps between learning phases.
+        gradient_steps: gradient steps per learning phase.
+        target_sync_every: the paper's tau, env steps between target-network syncs.
+        learning_rate: Adam step size.
+        epsilon_start, epsilon_end: linear exploration schedule (paper: 1 -> 0.01).
+        epsilon_decay_steps: env steps from start to end (paper's "exploration rate 0.005":
+            a decrement of 0.005 per step, so (1 - 0.01) / 0.005 = 198 steps).
+        window: observations the LSTM reads (the last W tuning windows).
+        lstm_hidden: LSTM state size.
+        dense_units: widths of the three hidden dense layers; the fourth maps to Q-values.
+        loss: ``"huber"`` (DQN's clipped TD error) or ``"mse"`` (Eq. 5 literally).
+        max_grad_norm: gradient-norm clip (0 disables).
+        double_dqn: Double-DQN targets (off: the paper's Eq. 6 is the plain DQN target).
+        torch_threads: CPU threads while training (1: deterministic and polite).
+
+    Example:
+        >>> DrlConfig(window=8).window
+        8
+    """
+
+    episodes: int = 20
+    steps: int = 100
+    gain_bounds: tuple[float, float] = (0.01, 1.0)
+    base_gains: str = "random"
+    zero_first: int = 10
+    gamma: float = 0.85
+    batch_size: int = 32
+    replay_capacity: int = 1000
+    learning_starts: int = 64
+    train_every: int = 1
+    gradient_steps: int = 1
+    target_sync_every: int = 100
+    learning_rate: float = 1e-3
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.01
+    epsilon_decay_steps: int = 198
+    window: int = 4
+    lstm_hidden: int = 64
+    dense_units: tuple[int, int, int] = (64, 64, 64)
+    loss: str = "huber"
+    max_grad_norm: float = 10.0
+    double_dqn: bool = False
+    torch_threads: int = 1
+
+    def __post_init__(self) -> None:
+        # JSON round trips give lists: store tuples so equality and hashing hold
+        object.__setattr__(self, "gain_bounds", tuple(self.gain_bounds))
+        object.__setattr__(self, "dense_units", tuple(self.dense_units))
+        _int("episodes", self.episodes, 1)
+        _int("steps", self.steps, 1)
+        lo_hi = self.gain_bounds
+        if not (len(lo_hi) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                        and math.isfinite(v) for v in lo_hi)
+                and 0.0 < lo_hi[0] < lo_hi[1]):
+            raise ValueError(f"DrlConfig.gain_bounds = {self.gain_bounds!r}: expected (lo, hi) "
+                             "with 0 < lo < hi (gains move in log scale)")
+        if self.base_gains not in BASE_GAINS:
+            raise ValueError(f"DrlConfig.base_gains = {self.base_gains!r}: expected one of "
+                             f"{', '.join(BASE_GAINS)}")
+        _int("zero_first", self.zero_first, 0)
+        _num("gamma", self.gamma, "a discount in [0, 1)", 0.0 <= self.gamma < 1.0)
+        _int("batch_size", self.batch_size, 1)
+        _int("replay_capacity", self.replay_capacity, 1)
+        if self.replay_capacity < self.batch_size:
+            raise ValueError(f"DrlConfig.replay_capacity = {self.replay_capacity!r}: expected >= "
+                             f"batch_size ({self.batch_size})")
+        _int("learning_starts", self.learning_starts, 0)
+        _int("train_every", self.train_every, 1)
+        _int("gradient_steps", self.gradient_steps, 1, 64)
+        _int("target_sync_every", self.target_sync_every, 1)
+        _num("learning_rate", self.learning_rate, "a step size > 0", self.learning_rate > 0)
+        for name in ("epsilon_start", "epsilon_end"):
+            v = getattr(self, name)
+            _num(name, v, "a probability in [0, 1]", 0.0 <= v <= 1.0)
+        if self.epsilon_end > self.epsilon_start:
+            raise ValueError(f"DrlConfig.epsilon_end = {self.epsilon_end!r}: expected <= "
+                             f"epsilon_start ({self.epsilon_start!r}); epsilon only decays")
+        _int("epsilon_decay_steps", self.epsilon_decay_steps, 1)
+        _int("window", self.window, 1, 64)
+        _int("lstm_hidden", self.lstm_hidden, 1, 4096)
+        if len(self.dense_units) != 3:
+            raise ValueError(f"DrlConfig.dense_units = {self.dense_units!r}: expected three "
+                             "hidden widths (four dense layers with the output layer)")
+        for i, u in enumerate(self.dense_units):
+            _int(f"dense_units[{i}]", u, 1, 4096)
+        if self.loss not in LOSSES:
+            raise ValueError(f"DrlConfig.loss = {self.loss!r}: expected one of {', '.join(LOSSES)}")
+        _num("max_grad_norm", self.max_grad_norm, "a norm >= 0 (0 disables)", self.max_grad_norm >= 0)
+        if not isinstance(self.double_dqn, bool):
+            raise ValueError(f"DrlConfig.double_dqn = {self.double_dqn!r}: expected a bool")
+        _int("torch_threads", self.torch_threads, 1, 256)
+
+    def epsilon(self, step: int) -> float:
+        """Exploration probability after ``step`` env steps (linear, then flat at the end).
+
+        Example:
+            >>> c = DrlConfig(epsilon_decay_steps=100)
+            >>> c.epsilon(0), round(c.epsilon(50), 3), c.epsilon(100), c.epsilon(10_000)
+            (1.0, 0.505, 0.01, 0.01)
+        """
+        frac = max(0, step) / self.epsilon_decay_steps
+        if frac >= 1.0:
+            return self.epsilon_end
+        return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-able dict (tuples become lists)."""
+        d = asdict(self)
+        d["gain_bounds"] = list(self.gain_bounds)
+        d["dense_units"] = list(self.dense_units)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DrlConfig:
+        """The config of :meth:`to_dict`; unknown keys raise ``ValueError`` naming them."""
+        if not isinstance(data, dict):
+            raise ValueError(f"DrlConfig data = {data!r}: expected a dict")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"DrlConfig: unknown keys {unknown}; expected some of {sorted(known)}")
+        return cls(**data)

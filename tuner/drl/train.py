@@ -1,0 +1,387 @@
+"""Training and evaluating the DQN tuner on ``cathlab/PidTuningDiscrete-v0``, and its curves.
+
+:func:`train` runs the paper's episodic loop (base gains drawn uniformly within the bounds at
+every reset, setpoint 0 for the first ``zero_first`` turns, Eq. 8-9 reward: all the env's) with
+a tqdm bar, and returns the agent and one metrics dict per episode:
+
+=================================  ===========================================================
+key                                meaning
+=================================  ===========================================================
+``episode``                        index (0-based)
+``steps``                          tuning steps taken (fewer than ``steps`` if it went unstable)
+``env_steps``                      cumulative env steps after this episode
+``total_reward``, ``mean_reward``  sum and mean of the step rewards
+``final_error_mm``                 \\|error\\| at the end of the episode's last window
+``mean_last10_final_error_mm``     mean \\|final error\\| of the episode's last ten windows
+``epsilon``                        exploration probability at the end of the episode
+``loss``                           mean TD loss of its gradient steps (``None`` before learning)
+``terminated``                     the episode ended unstable
+``gains``                          the gains commanded last, ``[kp, ki, kd]``
+=================================  ===========================================================
+
+Everything is seeded (network init, exploration, replay sampling, env resets), training runs on
+``config.torch_threads`` CPU threads (restored afterwards), and no wall-clock value enters the
+metrics: the same seed gives identical weights and metrics.
+
+:func:`evaluate` measures a policy on held-out setpoints (another env seed): the mean
+\\|final error\\| of every tracking window (the zero-setpoint turns excluded), greedy actions,
+starting from the paper's base gains by default. An episode that goes unstable counts its
+remaining windows at ``error_limit_mm``.
+
+Example:
+    >>> cfg = DrlConfig(lstm_hidden=8, dense_units=(8, 8, 8), zero_first=1)
+    >>> agent, metrics = train(cfg, {"period_s": 0.1}, seed=0, episodes=2, steps=3, progress=False)
+    >>> [m["steps"] for m in metrics], metrics[-1]["env_steps"]
+    ([3, 3], 6)
+    >>> r = evaluate(agent, {"period_s": 0.1}, seed=1, episodes=1, steps=3)
+    >>> r.n_windows
+    2
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from slave import GainBounds, Gains
+from tuner.drl.agent import DqnAgent
+from tuner.drl.config import DrlConfig
+from tuner.drl.policy import Policy, jsonable
+from tuner.drl.spec import EnvSpec
+from tuner.env import PidTuningEnv
+
+#: Env arguments the trainer sets from the config (an env_kwargs value must agree).
+_MANAGED = ("discrete", "episode_steps", "bounds", "base_gains", "zero_first")
+
+#: ``callback(episode_index, episode_metrics, agent)``; returning ``False`` stops training.
+Callback = Callable[[int, dict, DqnAgent], "bool | None"]
+
+
+def make_env(config: DrlConfig, env_kwargs: Mapping[str, Any] | None = None, *,
+             steps: int | None = None, base_gains: str | Gains | None = None) -> PidTuningEnv:
+    """The discrete tuning env for ``config`` (bounds, steps, zero_first, base gains) with
+    ``env_kwargs`` for everything else (plant, period, setpoint distribution, reward widths...).
+
+    Example:
+        >>> env = make_env(DrlConfig(), {"period_s": 0.5}, steps=4)
+        >>> env.episode_steps, env.action_space
+        (4, Discrete(7))
+    """
+    kw = dict(env_kwargs or {})
+    want = {
+        "discrete": True,
+        "episode_steps": config.steps if steps is None else steps,
+        "bounds": GainBounds(*config.gain_bounds),
+        "base_gains": config.base_gains if base_gains is None else base_gains,
+        "zero_first": config.zero_first,
+    }
+    for key in _MANAGED:
+        if key in kw and kw[key] != want[key] and not (key == "base_gains" and base_gains is not None):
+            raise ValueError(f"env_kwargs[{key!r}] = {kw[key]!r} disagrees with the DRL config "
+                             f"({want[key]!r}): set it in DrlConfig (or train's steps=) instead")
+        kw.pop(key, None)
+    return PidTuningEnv(**want, **kw)
+
+
+def from_scenario(scenario: Any, config: DrlConfig | None = None,
+                  ) -> tuple[DrlConfig, dict[str, Any]]:
+    """``(config, env_kwargs)`` for training on a cathlab ``Scenario`` (duck-typed: ``.plant``,
+    ``.controller``, ``.tuner.bounds``, ``.tuner.period_s``, ``.setpoints``): the scenario's
+    plant, controller, tuning period and bounds; a ``gaussian`` setpoint table's mean, std,
+    ``count`` (-> steps per episode) and ``zero_first``. Other config fields come from ``config``.
+
+    Example:
+        >>> from types import SimpleNamespace
+        >>> from sim import PlantParams
+        >>> s = SimpleNamespace(plant=PlantParams(), controller=None, setpoints={
+        ...     "kind": "gaussian", "mean_mm": 0.1, "std_mm": 0.05, "count": 100},
+        ...     tuner=SimpleNamespace(bounds=GainBounds(0.01, 1.0), period_s=1.0))
+        >>> cfg, kw = from_scenario(s)
+        >>> cfg.steps, cfg.gain_bounds, sorted(kw)
+        (100, (0.01, 1.0), ['period_s', 'plant_params', 'setpoint_mean_mm', 'setpoint_std_mm'])
+    """
+    config = config or DrlConfig()
+    sp = dict(getattr(scenario, "setpoints", None) or {})
+    if sp.get("kind", "gaussian") != "gaussian":
+        raise ValueError(f"scenario setpoints.kind = {sp.get('kind')!r}: the tuning env draws "
+                         "gaussian setpoints; train on a gaussian scenario (e.g. paper)")
+    b = scenario.tuner.bounds
+    kw: dict[str, Any] = {"plant_params": scenario.plant, "period_s": scenario.tuner.period_s}
+    if scenario.controller is not None:
+        kw["controller"] = scenario.controller
+    for key, arg in (("mean_mm", "setpoint_mean_mm"), ("std_mm", "setpoint_std_mm")):
+        if key in sp:
+            kw[arg] = sp[key]
+    cfg = replace(config, gain_bounds=(b.lo, b.hi), steps=int(sp.get("count", config.steps)),
+                  zero_first=int(sp.get("zero_first", config.zero_first)))
+    return cfg, kw
+
+
+def _check_env_kwargs(env_kwargs: Mapping[str, Any]) -> None:
+    if not isinstance(env_kwargs, Mapping):
+        raise TypeError(f"env_kwargs = {env_kwargs!r}: expected a mapping of PidTuningEnv arguments")
+
+
+def train(
+    config: DrlConfig | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    *,
+    seed: int,
+    episodes: int | None = None,
+    steps: int | None = None,
+    progress: bool = True,
+    callback: Callback | None = None,
+) -> tuple[DqnAgent, list[dict[str, Any]]]:
+    """Train a DQN tuner; ``episodes``/``steps`` override the config's (the returned agent's
+    config records what was run). Returns ``(agent, per-episode metrics)``."""
+    config = config or DrlConfig()
+    env_kwargs = dict(env_kwargs or {})
+    _check_env_kwargs(env_kwargs)
+    config = replace(config, episodes=config.episodes if episodes is None else episodes,
+                     steps=config.steps if steps is None else steps)
+    env = make_env(config, env_kwargs)
+    spec = EnvSpec.from_env(env, env_kwargs.get("discrete_factor"))
+    agent = DqnAgent(config, spec, seed=seed)
+    agent.env_kwargs = jsonable(env_kwargs)
+    state = agent.new_state()
+    metrics: list[dict[str, Any]] = []
+    threads = torch.get_num_threads()
+    torch.set_num_threads(config.torch_threads)
+    bar = tqdm(total=config.episodes * config.steps, disable=not progress, desc="train drl",
+               unit="step", leave=False, dynamic_ncols=True)
+    try:
+        for ep in range(config.episodes):
+            obs, info = env.reset(seed=seed if ep == 0 else None)
+            state.begin(obs, info["gains"])
+            rewards: list[float] = []
+            finals: list[float] = []
+            losses: list[float] = []
+            terminated = False
+            for _ in range(config.steps):
+                s, m = state.stack(), state.mask()
+                a = agent.act(s, m, epsilon=agent.epsilon)
+                obs, r, terminated, truncated, info = env.step(a)
+                state.observe(a, obs)
+                if state.gains != info["commanded_gains"]:
+                    raise RuntimeError(
+                        f"the bounding actor's gains {state.gains} differ from the env's "
+                        f"{info['commanded_gains']}: tuner.env's update rule changed; update "
+                        "tuner.drl.bounding to match")
+                loss = agent.observe(s, a, r, state.stack(), terminated, state.mask())
+                if loss is not None:
+                    losses.append(loss)
+                rewards.append(float(r))
+                finals.append(float(info["final_error_mm"]))
+                if terminated or truncated:
+                    break
+            bar.update(len(rewards))
+            row = {
+                "episode": ep,
+                "steps": len(rewards),
+                "env_steps": agent.steps,
+                "total_reward": float(sum(rewards)),
+                "mean_reward": float(np.mean(rewards)),
+                "final_error_mm": finals[-1],
+                "mean_last10_final_error_mm": float(np.mean(finals[-10:])),
+                "epsilon": agent.epsilon,
+                "loss": float(np.mean(losses)) if losses else None,
+                "terminated": bool(terminated),
+                "gains": list(state.gains.as_tuple()),
+            }
+            metrics.append(row)
+            bar.set_postfix(reward=f"{row['total_reward']:.1f}",
+                            err=f"{row['mean_last10_final_error_mm']:.4f}mm", refresh=False)
+            if callback is not None and callback(ep, row, agent) is False:
+                break
+    finally:
+        bar.close()
+        torch.set_num_threads(threads)
+    return agent, metrics
+
+
+# -- evaluation ------------------------------------------------------------------------------------
+class Chooser(Protocol):
+    """Picks actions during an evaluation rollout."""
+
+    def begin(self, obs: np.ndarray, info: dict) -> None: ...
+
+    def act(self, obs: np.ndarray) -> Any: ...
+
+    def after(self, action: Any, obs: np.ndarray) -> None: ...
+
+
+class GreedyChooser:
+    """Greedy actions of one of our policies (window + bounding actor as in training)."""
+
+    def __init__(self, policy: Policy | DqnAgent) -> None:
+        self.policy = policy
+        self.state = policy.new_state()
+
+    def begin(self, obs: np.ndarray, info: dict) -> None:
+        self.state.begin(obs, info["gains"])
+
+    def act(self, obs: np.ndarray) -> int:
+        return self.policy.greedy(self.state.stack(), self.state.mask())
+
+    def after(self, action: Any, obs: np.ndarray) -> None:
+        self.state.observe(int(action), obs)
+
+
+class FunctionChooser:
+    """Actions of a stateless function of the observation (e.g. an SB3 model's ``predict``);
+    ``None`` keeps the gains (discrete action 0, or zeros for a continuous env)."""
+
+    def __init__(self, fn: Callable[[np.ndarray], Any] | None, *, discrete: bool = True) -> None:
+        self.fn = fn
+        self.keep = 0 if discrete else np.zeros(3, dtype=np.float32)
+
+    def begin(self, obs: np.ndarray, info: dict) -> None:
+        pass
+
+    def act(self, obs: np.ndarray) -> Any:
+        return self.keep if self.fn is None else self.fn(obs)
+
+    def after(self, action: Any, obs: np.ndarray) -> None:
+        pass
+
+
+@dataclass
+class EvalResult:
+    """Final errors of the tracking windows of an evaluation (mm)."""
+
+    errors_mm: np.ndarray = field(repr=False)
+    episode_means_mm: list[float]
+    unstable_episodes: int
+    final_gains: list[tuple[float, float, float]]
+
+    @property
+    def mean_mm(self) -> float:
+        return float(np.mean(self.errors_mm))
+
+    @property
+    def std_mm(self) -> float:
+        return float(np.std(self.errors_mm))
+
+    @property
+    def n_windows(self) -> int:
+        return int(self.errors_mm.size)
+
+
+def rollout_final_errors(env: PidTuningEnv, chooser: Chooser, *, seed: int, episodes: int,
+                         skip: int) -> EvalResult:
+    """Run ``episodes`` episodes (the first reset with ``seed``) and collect the final errors of
+    the windows after the first ``skip`` (the zero-setpoint turns)."""
+    errors: list[float] = []
+    means: list[float] = []
+    gains: list[tuple[float, float, float]] = []
+    unstable = 0
+    zero_first = min(int(skip), env.episode_steps)
+    for ep in range(episodes):
+        obs, info = env.reset(seed=seed if ep == 0 else None)
+        chooser.begin(obs, info)
+        ep_err: list[float] = []
+        for t in range(env.episode_steps):
+            a = chooser.act(obs)
+            obs, _, terminated, truncated, info = env.step(a)
+            chooser.after(a, obs)
+            if t >= zero_first:
+                ep_err.append(float(info["final_error_mm"]))
+            if terminated:
+                unstable += 1
+                ep_err += [env.error_limit_mm] * (env.episode_steps - max(t + 1, zero_first))
+                break
+            if truncated:
+                break
+        errors += ep_err
+        means.append(float(np.mean(ep_err)) if ep_err else math.nan)
+        gains.append(env.gains.as_tuple())
+    return EvalResult(np.asarray(errors, dtype=np.float64), means, unstable, gains)
+
+
+def evaluate(policy: Policy | DqnAgent | None, env_kwargs: Mapping[str, Any] | None = None, *,
+             seed: int, episodes: int = 3, steps: int | None = None,
+             base_gains: str | Gains = "paper", config: DrlConfig | None = None) -> EvalResult:
+    """Greedy rollouts of ``policy`` (``None``: keep the start gains) on held-out setpoints.
+
+    The env is built as in training (``config``: the policy's, or given for ``policy=None``)
+    with ``base_gains`` as the start; its spec must match the policy's.
+
+    Example:
+        >>> r = evaluate(None, {"period_s": 0.1}, seed=5, episodes=1, steps=4,
+        ...              config=DrlConfig(zero_first=2))
+        >>> r.n_windows, [round(g, 9) for g in r.final_gains[0]]
+        (2, [1.0, 1.0, 0.01])
+    """
+    if policy is not None:
+        config = policy.config
+    config = config or DrlConfig()
+    env_kwargs = dict(env_kwargs or {})
+    _check_env_kwargs(env_kwargs)
+    env = make_env(config, env_kwargs, steps=steps, base_gains=base_gains)
+    if policy is None:
+        chooser: Chooser = FunctionChooser(None)
+    else:
+        diff = EnvSpec.from_env(env, env_kwargs.get("discrete_factor")).acting_diff(policy.spec)
+        if diff:
+            raise ValueError(f"evaluation env differs from the policy's (env, policy): {diff}")
+        chooser = GreedyChooser(policy)
+    return rollout_final_errors(env, chooser, seed=seed, episodes=episodes, skip=config.zero_first)
+
+
+# -- curves ----------------------------------------------------------------------------------------
+def save_curves(metrics: list[dict[str, Any]], path_png: str | Path, *, title: str | None = None,
+                ) -> Path:
+    """Fig. 4 analogues as one PNG: steps, total reward and mean step reward per episode, and the
+    final error per episode with the mean of its last ten windows (log scale).
+
+    Example:
+        >>> import tempfile, pathlib
+        >>> m = [{"steps": 3, "total_reward": -1.0, "mean_reward": -0.3, "final_error_mm": 0.01,
+        ...       "mean_last10_final_error_mm": 0.02, "epsilon": 0.5}]
+        >>> save_curves(m, pathlib.Path(tempfile.mkdtemp()) / "c.png").stat().st_size > 0
+        True
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    if not metrics:
+        raise ValueError("save_curves([]): no episodes to draw")
+    ep = np.arange(1, len(metrics) + 1)
+    col = {k: np.array([np.nan if m.get(k) is None else m[k] for m in metrics], dtype=float)
+           for k in ("steps", "total_reward", "mean_reward", "final_error_mm",
+                     "mean_last10_final_error_mm", "epsilon")}
+    fig = Figure(figsize=(11, 7), layout="constrained")
+    ax = fig.subplots(2, 2)
+    ax[0, 0].bar(ep, col["steps"], color="tab:gray")
+    ax[0, 0].set(title="(a) steps per episode", xlabel="episode", ylabel="steps")
+    ax[0, 1].plot(ep, col["total_reward"], "o-", color="tab:blue")
+    ax[0, 1].set(title="(b) total reward per episode", xlabel="episode", ylabel="total reward")
+    ax[1, 0].plot(ep, col["mean_reward"], "o-", color="tab:green", label="mean step reward")
+    twin = ax[1, 0].twinx()
+    twin.plot(ep, col["epsilon"], "--", color="tab:orange", label="epsilon")
+    twin.set_ylabel("epsilon")
+    twin.set_ylim(0, 1.05)
+    ax[1, 0].set(title="(c) mean reward per step", xlabel="episode", ylabel="mean reward")
+    ax[1, 0].legend(loc="lower right")
+    floor = 1e-5  # an exact zero cannot be drawn on a log axis
+    ax[1, 1].semilogy(ep, np.maximum(col["final_error_mm"], floor), "o-", label="final error")
+    ax[1, 1].semilogy(ep, np.maximum(col["mean_last10_final_error_mm"], floor), "s-",
+                      label="mean of last ten windows")
+    ax[1, 1].set(title="(d) final error per episode", xlabel="episode", ylabel="|error| (mm)")
+    ax[1, 1].legend()
+    for a in ax.flat:
+        a.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    path = Path(path_png)
+    fig.savefig(path, dpi=110)
+    return path
