@@ -190,6 +190,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_experiment(args: argparse.Namespace) -> int:
+    """``cathlab reproduce|sweep|report ...``: the experiment scripts' own command lines."""
+    import importlib
+
+    return importlib.import_module(f"experiments.{args.command}").main(args.rest)
+
+
 def cmd_view(args: argparse.Namespace) -> int:
     import subprocess
 
@@ -345,6 +352,16 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train, tuner_override=False)
 
+    for name, helptext in (
+        ("reproduce", "the paper's table: 100 setpoints x 10 trials for drl, zn, fuzzy, fixed, optimal"),
+        ("sweep", "delay x jitter x loss x method x seed grid, both topologies, resumable"),
+        ("report", "a markdown report of reproduce and sweep results with verdicts per claim"),
+    ):
+        ex = sub.add_parser(name, help=helptext, add_help=False)
+        ex.add_argument("rest", nargs=argparse.REMAINDER,
+                        help=f"arguments of experiments/{name}.py (see: cathlab {name} --help)")
+        ex.set_defaults(func=cmd_experiment, tuner_override=False)
+
     v = sub.add_parser("view", help="open a Rerun recording in the viewer")
     v.add_argument("file", help="a .rrd file")
     v.set_defaults(func=cmd_view)
@@ -422,7 +439,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+EXPERIMENTS = ("reproduce", "sweep", "report")
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in EXPERIMENTS:  # their own argparse, --help included
+        import importlib
+
+        return importlib.import_module(f"experiments.{argv[0]}").main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

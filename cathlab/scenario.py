@@ -219,7 +219,7 @@ def _safety(t: _Table, bounds: GainBounds) -> SafetyConfig:
         "stop_ramp_s": t.num("stop_ramp_s", d.stop_ramp_s, 0, 60, "s"),
         "position_limit_m": t.num("position_limit_m", d.position_limit_m, 1e-6, 10, "m"),
         "velocity_limit_m_s": t.num("velocity_limit_m_s", d.velocity_limit_m_s, 1e-6, 100, "m/s"),
-        "max_gain_rate": t.num("max_gain_rate", d.max_gain_rate, 1.0, 1e9, "x/s"),
+        "max_gain_rate": t.num("max_gain_rate", d.max_gain_rate, 1e-6, 1e9, "/s"),
         "tuner_timeout_s": t.num("tuner_timeout_s", d.tuner_timeout_s, 0.01, 3600, "s"),
     }
     if t.has("safe_gains"):

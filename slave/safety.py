@@ -13,11 +13,11 @@ decides the **mode**:
              limit fault is latched.
 ``estop``    an e-stop command: motors off at once, latched until a ``reset`` command.
 
-Setpoints are clamped to the soft position limit before they reach the PID. Gains are
-guarded too: a gain set that changes any gain faster than ``max_gain_rate`` (a factor per
-second) is refused, and when the tuner is gone (its liveliness token disappeared, or no gains
-message for ``tuner_timeout_s``: it republishes every second) the slave falls back to
-``safe_gains`` if configured, else keeps its last good gains.
+Setpoints are clamped to the soft position limit before they reach the PID. Gains are guarded
+too: a gain set that changes any gain faster than ``max_gain_rate`` (gain units per second,
+since that tuner's last accepted change) is refused, and when the tuner is gone (its liveliness
+token disappeared, or no gains message for ``tuner_timeout_s``: it republishes every second) the
+slave falls back to ``safe_gains`` if configured, else keeps its last good gains.
 
 Example:
     >>> sup = Supervisor(SafetyConfig(watchdog_s=0.5))
@@ -43,7 +43,8 @@ class SafetyConfig:
     stop_ramp_s: float = 0.5
     position_limit_m: float = 0.1
     velocity_limit_m_s: float = 0.05
-    max_gain_rate: float = 100.0
+    max_gain_rate: float = 100.0  # gain units per second: far above any tuner here, it stops
+    # a tuner slamming gains across the range every tick (e.g. 0.01 <-> 10 at 1 kHz: 1e4 /s)
     tuner_timeout_s: float = 3.0
     safe_gains: Gains | None = None
 
@@ -51,7 +52,7 @@ class SafetyConfig:
         for name, lo, hi, unit in (
             ("watchdog_s", 0.001, 3600, "s"), ("stop_after_s", 0.0, 3600, "s"),
             ("stop_ramp_s", 0.0, 60, "s"), ("position_limit_m", 1e-6, 10, "m"),
-            ("velocity_limit_m_s", 1e-6, 100, "m/s"), ("max_gain_rate", 1.0, 1e9, "x/s"),
+            ("velocity_limit_m_s", 1e-6, 100, "m/s"), ("max_gain_rate", 1e-6, 1e9, "/s"),
             ("tuner_timeout_s", 0.01, 3600, "s"),
         ):
             v = getattr(self, name)
@@ -117,13 +118,14 @@ class Supervisor:
         its changes are rate limited."""
         self._last_gains_t = now
         last = self._last_gain_change.get(sender)
-        dt = max(now - last, 1e-3) if last is not None else math.inf
-        allowed = self.config.max_gain_rate ** min(dt, 60.0)
-        for name in ("kp", "ki", "kd"):
-            a, b = getattr(old, name), getattr(new, name)
-            if a > 0 and b > 0 and max(a / b, b / a) > allowed:
-                return (f"{name} {a:.4g} -> {b:.4g} changes faster than safety.max_gain_rate = "
-                        f"{self.config.max_gain_rate:g}x per s")
+        if last is not None:
+            dt = max(now - last, 1e-3)
+            rate = self.config.max_gain_rate
+            for name in ("kp", "ki", "kd"):
+                a, b = getattr(old, name), getattr(new, name)
+                if abs(b - a) / dt > rate:
+                    return (f"{name} {a:.4g} -> {b:.4g} in {dt:.3g} s changes faster than "
+                            f"safety.max_gain_rate = {rate:g} per s")
         self._last_gain_change[sender] = now
         return None
 

@@ -101,15 +101,15 @@ def test_velocity_limit_trips_a_stop():
 
 
 def test_gains_changing_too_fast_are_refused_and_last_good_kept():
-    r = Rig(max_gain_rate=2.0)
+    r = Rig(max_gain_rate=0.2)
     r.gains([0.9, 0.8, 0.01])  # the tuner's first set is its starting point
     r.run(0.1, sp=1e-4)
-    r.gains([0.9, 0.8, 0.05])  # kd x5 in 0.1 s: faster than 2x per second
+    r.gains([0.9, 0.8, 0.05])  # kd +0.04 in 0.1 s: 0.4 per s, faster than 0.2 per s
     r.run(0.01, sp=1e-4)
     assert r.node.core.pid_axial.gains == PidGains(0.9, 0.8, 0.01)
     assert r.node.stats["gains_rejected"] == 1
     r.run(2.0, sp=1e-4)
-    r.gains([1.1, 0.9, 0.015])  # small and slow enough
+    r.gains([1.1, 0.9, 0.015])  # +0.2 in 2.1 s: slow enough
     r.run(0.01, sp=1e-4)
     assert r.node.core.pid_axial.gains == PidGains(1.1, 0.9, 0.015)
 
