@@ -153,6 +153,7 @@ class FaultRun:
     # -- figures ---------------------------------------------------------------------------
     def finish(self, case: str, settle_s: float = 5.0) -> dict:
         time.sleep(settle_s)
+        t_end = time.monotonic()  # events after this are the orderly shutdown, not the fault
         alive_at_end = {r: self.proc(r).proc.poll() is None for r in ("slave", "tuner", "master")}
         self.monitor.stop_flag.set()
         self.monitor.join(timeout=10)
@@ -168,9 +169,9 @@ class FaultRun:
         xs = np.array([s.x for _, s in obs.states])
         # What the slave did, from its own event log (a dead router also cuts the monitor off);
         # a slave that was itself killed reports through its successor and the monitor.
-        events = [(t, e) for t, e in slave_summary.get("events", []) if t >= tf]
+        events = [(t, e) for t, e in slave_summary.get("events", []) if tf <= t <= t_end]
         if "slave" in self.restarted:
-            events = [(t, e) for t, e in obs.events if t >= tf]
+            events = [(t, e) for t, e in obs.events if tf <= t <= t_end]
         obs.events = events
         modes = ["running"]
         for _, e in events:
@@ -195,7 +196,10 @@ class FaultRun:
             "recover (s)": recover,
             "deadline misses (%)": slave_summary["miss_rate"] * 100,
             "slave alive": alive_at_end["slave"] or "slave" in self.restarted,
-            "finite": bool(np.isfinite(xs).all()) and obs.rejects == 0,
+            # every state the slave sent decoded (decoding refuses non-finite values) and
+            # carried finite positions and motor commands
+            "finite": bool(np.isfinite(xs).all())
+            and all(np.isfinite(s.ux) and np.isfinite(s.utheta) for _, s in obs.states),
             "within limits": bool(np.abs(xs).max() <= 0.1 * 1.05) if len(xs) else False,
             "stale applied": stale_applied,
             "events": [e for t, e in obs.events if t >= tf][:6],
@@ -248,8 +252,11 @@ def write_report(path: Path, rows: list[dict]) -> None:
         f"{TARGET_MM} mm, injects the fault and watches the slave from another Zenoh session. "
         "*detect*: fault to the slave's reaction (setpoint watchdog, tuner fallback) or, for the "
         "slave itself, to its liveliness token disappearing; *recover*: restart (or end of the "
-        "fault) to tracking the target again within 0.02 mm. Safety settings: watchdog 0.5 s, "
-        "controlled stop 2 s later, Zenoh lease 1 s, tuner timeout 3 s.",
+        "fault) to tracking the target again within 0.02 mm. *max excursion*: largest distance "
+        "from the target after the fault (a killed slave restarts its simulated plant at rest at "
+        "0, hence 0.5 mm there). *deadline misses*: the slave's 1 kHz loop over the whole case "
+        "(a SIGSTOPped slave misses every tick of its pause, then catches up). Safety settings: "
+        "watchdog 0.5 s, controlled stop 2 s later, Zenoh lease 1 s, tuner timeout 3 s.",
         "",
         "| " + " | ".join(cols) + " |",
         "|" + "---|" * len(cols),
