@@ -356,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
         ("reproduce", "the paper's table: 100 setpoints x 10 trials for drl, zn, fuzzy, fixed, optimal"),
         ("sweep", "delay x jitter x loss x method x seed grid, both topologies, resumable"),
         ("report", "a markdown report of reproduce and sweep results with verdicts per claim"),
+        ("robustness", "the same tuners on perturbed plants (mass, damping, friction, backlash, flexible)"),
     ):
         ex = sub.add_parser(name, help=helptext, add_help=False)
         ex.add_argument("rest", nargs=argparse.REMAINDER,
@@ -439,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-EXPERIMENTS = ("reproduce", "sweep", "report")
+EXPERIMENTS = ("reproduce", "sweep", "report", "robustness")
 
 
 def main(argv: list[str] | None = None) -> int:

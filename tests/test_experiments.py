@@ -390,3 +390,26 @@ def test_number_check_catches_an_invented_number(tmp_path: Path) -> None:
 def test_report_without_outputs_fails_clearly(tmp_path: Path, capsys) -> None:
     assert rp.main([str(tmp_path)]) == 2
     assert "no reproduce or sweep output" in capsys.readouterr().err
+
+
+def test_robustness_tiny(tmp_path):
+    import csv
+
+    from experiments.robustness import robustness
+
+    out = robustness(tmp_path / "rob", seeds=1, setpoints=3, methods=("fixed", "zn"),
+                     plants=("nominal", "mass +50%", "backlash"), jobs=1)
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert len(rows) == 6 and {r["plant"] for r in rows} == {"nominal", "mass +50%", "backlash"}
+    assert (out / "table.md").read_text().count("|") > 10 and (out / "robustness.png").is_file()
+    # the backlash plant reports its tip
+    assert all(r["tip_final_error_mm_mean"] for r in rows if r["plant"] == "backlash")
+    # the numbers are the lockstep runs' own
+    from cathlab.lockstep import run_lockstep
+    from cathlab.scenario import load_scenario
+
+    direct = run_lockstep(load_scenario(ROOT / "scenarios" / "paper.toml",
+                                        overrides=["seed=0", "setpoints.count=3",
+                                                   "plant.axial.mass=30.0"])).summary()
+    row = next(r for r in rows if r["plant"] == "mass +50%" and r["method"] == "fixed")
+    assert float(row["final_error_mm_mean"]) == pytest.approx(direct["final_error_mm"]["mean"])
