@@ -176,8 +176,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     base = evaluate(None, env_kwargs, seed=args.seed + 10_000, episodes=args.eval_episodes,
                     config=config)
     meta = {"scenario": scenario.name, "command": " ".join(["cathlab", *sys.argv[1:]]),
-            "training": {"episodes": args.episodes, "steps": args.steps, "wall_s": wall,
-                         "metrics": metrics},
+            "metrics": metrics, "train_wall_s": wall,
+            "training": {"episodes": args.episodes, "steps": args.steps},
             "evaluation": {"seed": args.seed + 10_000, "episodes": args.eval_episodes,
                            "final_error_mm_mean": held.mean_mm, "final_error_mm_std": held.std_mm,
                            "base_gains_final_error_mm_mean": base.mean_mm}}

@@ -28,8 +28,12 @@ What the paper leaves open (Omisore et al., Sec. II-B, III-B/C/D), and the readi
 * **The LSTM** reads the last ``window`` (4) observations of :mod:`tuner.features`; at an
   episode start the window is the reset observation repeated. One layer, 64 units.
 * **Replay "bounded to only store most recent transitions".** A ring of ``replay_capacity``
-  (1000 = ten paper episodes, so the bound evicts within the paper's 2000-step budget), sampled
-  uniformly, minibatch 32, one gradient step per env step after ``learning_starts`` (64).
+  transitions, sampled uniformly, minibatch 32, one gradient step per env step after
+  ``learning_starts`` (64). The paper gives no size; 10 000 (100 paper episodes) is the default
+  because a ring of 1 000 (ten episodes) forgot the early, exploratory transitions: measured
+  with 5 seeds at 10 000 steps, one greedy policy then drove the loop unstable (mean error
+  1.7 mm), while with 10 000 all five stayed at 0.002-0.007 mm. Within the paper's 2 000-step
+  budget the bound never evicts.
 * **Loss.** Eq. 5 is the squared-TD-error gradient; the default is DQN's Huber loss (a clipped
   TD error), because an unstable episode's reward (-5 x steps) would otherwise dominate every
   gradient; ``loss="mse"`` is Eq. 5 literally. Gradient norm clipped at 10.

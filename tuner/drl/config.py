@@ -81,7 +81,7 @@ class DrlConfig:
     zero_first: int = 10
     gamma: float = 0.85
     batch_size: int = 32
-    replay_capacity: int = 1000
+    replay_capacity: int = 10_000
     learning_starts: int = 64
     train_every: int = 1
     gradient_steps: int = 1
