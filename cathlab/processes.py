@@ -90,7 +90,8 @@ def open_telemetry(args: argparse.Namespace, role: str, *, per_role_file: bool =
     if record and per_role_file:
         record = str(role_path(record, role))
     cfg = TelemetryConfig(recording_id=getattr(args, "recording_id", None), record_path=record,
-                          viewer_url=getattr(args, "viewer", None), background=background)
+                          viewer_url=getattr(args, "viewer", None), background=background,
+                          flush_hz=10.0 if background else 25.0)
     return Telemetry(cfg, role, send_blueprint=send_blueprint)
 
 
