@@ -213,7 +213,11 @@ class FaultRun:
             for t, r, alive in obs.alive:
                 if t >= tf and r == "slave" and not alive:
                     return t - tf
-            return float("nan")
+            # No liveliness event seen (it can be lost when the router drops the dead link's
+            # declarations in a burst): the state stream's silence is the other signal a master
+            # or tuner has. Detected when no state came for 10 state periods.
+            last = max((t for t, _ in obs.states if t <= tf + 0.5), default=None)
+            return float("nan") if last is None else max(last + 0.05 - tf, 0.0)
         keywords = {"tuner": "tuner lost"}.get(role, "watchdog")
         for t, e in obs.events:
             if t >= tf and keywords in e:
