@@ -41,13 +41,15 @@ def test_pacer_rejects_bad_period():
 
 @pytest.mark.slow
 def test_demo_runs_end_to_end_and_leaves_no_process_behind():
-    before = {p.pid for p in psutil.process_iter()}
-    out = subprocess.run([sys.executable, "-m", "cathlab", "demo", "--duration", "4"],
-                         capture_output=True, text=True, timeout=120, cwd=ROOT)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "final error (mm)" in out.stdout and "link: setpoint latency p50" in out.stdout
-    assert "processes over Zenoh" in out.stdout
+    proc = subprocess.Popen([sys.executable, "-m", "cathlab", "demo", "--duration", "4"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 0, stderr[-3000:]
+    assert "final error (mm)" in stdout and "link: setpoint latency p50" in stdout
+    assert "processes over Zenoh" in stdout
     time.sleep(0.5)
+    # the demo's children all carry its key domain, demo<launcher pid>, on their command line
+    domain = f"demo{proc.pid}"
     left = [p for p in psutil.process_iter(["pid", "cmdline"])
-            if p.pid not in before and "cathlab" in " ".join(p.info["cmdline"] or [])]
+            if domain in (p.info["cmdline"] or [])]
     assert not left, left
