@@ -108,20 +108,26 @@ class Inbox:
         """Block until a payload was pushed since the last drain (or ``timeout`` s passed)."""
         return self._event.wait(timeout)
 
-    def drain(self, now: float) -> list[bytes]:
-        """Everything delivered by receiver time ``now`` [s], oldest release first.
+    def drain(self, now: float, horizon: float = 0.0) -> list[bytes]:
+        """Everything delivered by receiver time ``now + horizon`` [s], oldest release first.
+
+        A receiver that drains once per tick of period T passes ``horizon=T/2`` to release each
+        message on the tick *nearest* its release time (error within +-T/2) instead of the first
+        tick after it (error in [0, T), biased late by T/2 on average).
 
         Example:
             >>> inbox = Inbox("k")
             >>> inbox.push(b"x"); inbox.drain(5.0), inbox.drain(6.0)
             ([b'x'], [])
         """
+        if not horizon >= 0.0:
+            raise ValueError(f"horizon = {horizon!r}: expected >= 0 s")
         queue, channel = self._queue, self.channel
         self._event.clear()
         while queue:
             payload, arrival = queue.popleft()
             channel.offer(payload, now if arrival is None or arrival > now else arrival)
-        return channel.release(now)
+        return channel.release(now + horizon)
 
     def close(self) -> None:
         """Stop receiving (undeclares the subscription); idempotent."""

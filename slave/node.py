@@ -1,7 +1,8 @@
 """The slave node: the control core behind a bus.
 
 Each ``step(now)`` is one control period: drain the setpoint and gains inboxes (their channel
-models release what has "arrived" by ``now`` on this node's clock), apply the newest valid
+models release what has "arrived" by ``now`` on this node's clock, rounded to the nearest tick:
+a message due within half a period of ``now`` goes out on this tick), apply the newest valid
 setpoint, apply valid gains bumplessly, tick the control core, and publish the state at
 ``state_hz``. Malformed messages are counted and logged (rate-limited) and never stop the loop.
 
@@ -73,6 +74,8 @@ class SlaveNode:
         self.keys = keys
         self.sender = sender
         self.state_every = max(1, int(round(1.0 / (state_hz * core.plant.control_dt))))
+        # Release each delayed message on the control tick nearest its release time.
+        self._horizon = 0.5 * core.plant.control_dt
         self._sp_inbox = bus.subscribe(keys.setpoint, setpoint_channel)
         self._gains_inbox = bus.subscribe(keys.gains, gains_channel)
         self._cmd_inbox = bus.subscribe(keys.command("*"))
@@ -218,9 +221,10 @@ class SlaveNode:
     # -- the loop --------------------------------------------------------------------------
     def step(self, now: float) -> None:
         """One control period at time ``now`` (this node's clock, s)."""
-        for p in self._sp_inbox.drain(now):
+        h = self._horizon
+        for p in self._sp_inbox.drain(now, h):
             self._on_setpoint(p, now)
-        for p in self._gains_inbox.drain(now):
+        for p in self._gains_inbox.drain(now, h):
             self._on_gains(p, now)
         for p in self._cmd_inbox.drain(now):
             self._on_command(p, now)

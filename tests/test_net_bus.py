@@ -96,6 +96,19 @@ def test_local_bus_applies_the_channel_on_the_receivers_clock() -> None:
         assert slow.channel.stats()["delivered"] == 1
 
 
+def test_inbox_horizon_releases_on_the_nearest_tick() -> None:
+    """A sampled receiver draining at ticks releases what is due within ``horizon`` of ``now``:
+    with horizon = half a period, each message goes out on the tick nearest its release time."""
+    inbox = Inbox("k", Channel(Impairments(delay_s=0.1), seed=0))
+    inbox.push(b"a", arrival=0.0003)  # due 0.1003: nearer the 0.100 tick than the 0.101 one
+    inbox.push(b"b", arrival=0.0007)  # due 0.1007: nearer 0.101
+    assert inbox.drain(0.099, horizon=0.0005) == []
+    assert inbox.drain(0.100, horizon=0.0005) == [b"a"]
+    assert inbox.drain(0.101, horizon=0.0005) == [b"b"]
+    with pytest.raises(ValueError, match="horizon"):
+        inbox.drain(0.2, horizon=-1.0)
+
+
 def test_local_bus_with_protocol_messages() -> None:
     with LocalBus() as bus:
         inbox = bus.subscribe(KEYS.setpoint)
