@@ -60,6 +60,8 @@ services:
         condition: service_healthy   # so the live stream has somewhere to go from the start
     healthcheck: *reaches-router
     restart: on-failure
+    ulimits:
+      rtprio: 50         # lets the non-root user run the control loop under SCHED_FIFO 50
 
   tuner:
     <<: *node

@@ -255,7 +255,12 @@ def _process_scenario(args: argparse.Namespace, role: str) -> Scenario:
 
 def cmd_slave(args: argparse.Namespace) -> int:
     from cathlab.processes import run_slave
+    from cathlab.realtime import check_rt_priority
 
+    try:
+        check_rt_priority(args.rt_priority)
+    except ValueError as exc:
+        raise ScenarioError(f"--rt-priority: {exc}") from None
     return run_slave(_process_scenario(args, "slave"), args)
 
 
@@ -380,6 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_scenarios)
 
     from cathlab.processes import add_network_args, add_telemetry_args
+    from cathlab.realtime import DEFAULT_RT_PRIORITY
 
     for role, helptext, func in (
         ("slave", "run the slave (PID loop around the MuJoCo plant) as a real-time process",
@@ -396,6 +402,10 @@ def build_parser() -> argparse.ArgumentParser:
         if role == "slave":
             sp.add_argument("--warmup", type=float, default=1.0, metavar="S",
                             help="deadline statistics start after S seconds (default 1)")
+            sp.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY, metavar="N",
+                            help="run the control loop under SCHED_FIFO at priority N, 1-99, "
+                                 f"when permitted (default {DEFAULT_RT_PRIORITY}; 0: normal "
+                                 "scheduling)")
         if role == "master":
             sp.add_argument("--input", choices=("scenario", "keyboard"), default="scenario",
                             help="setpoints from the scenario, or from the arrow keys")

@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from cathlab.realtime import Pacer, StopFlag
+from cathlab.realtime import Pacer, StopFlag, configure_realtime
 from cathlab.scenario import DIRECTIONS, Scenario, ScenarioError
 from net import Channel, Impairments, Keys, ZenohBus, ZenohConfig
 
@@ -159,6 +159,8 @@ def run_slave(scenario: Scenario, args: argparse.Namespace) -> int:
                                                    origin or None),
                          gains_channel=_channel(scenario, "tuner_to_slave", seed, origin or None),
                          telemetry=tel, time_origin=origin)
+        # Promote only this thread, now that the Zenoh and telemetry threads exist.
+        scheduling = configure_realtime(getattr(args, "rt_priority", 0))
         pacer = Pacer(dt)
         status_every = int(round(1.0 / dt))
         end = None if args.duration is None else pacer.t0 + args.duration
@@ -186,6 +188,7 @@ def run_slave(scenario: Scenario, args: argparse.Namespace) -> int:
         "latency_ms_p99": float(np.percentile(lat, 99) * 1e3),
         "latency_ms_std": float(lat.std() * 1e3),
         "gains_source": node.gains_source,
+        "scheduling": scheduling,
         "events": [[t, e] for t, e in node.events[-200:]],
         "gains_axial": list(core.pid_axial.gains.as_tuple()),
         "signal": stop.signal,

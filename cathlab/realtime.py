@@ -4,6 +4,9 @@
 ``t0 + k * period`` and the pacer sleeps until then. It records how late each wake-up was and
 counts deadline misses: a tick that finishes after the next period has begun.
 
+``configure_realtime`` puts the calling thread under ``SCHED_FIFO`` when the process may (as
+ros2_control's control node does), falling back to normal scheduling with a warning.
+
 ``StopFlag`` turns SIGINT and SIGTERM into a flag the loop polls, so every process ends its
 loop, closes its Zenoh session and flushes its outputs on either signal (Python as PID 1 ignores
 SIGTERM unless a handler is installed).
@@ -19,10 +22,65 @@ Example:
 
 from __future__ import annotations
 
+import ctypes
+import logging
+import os
 import signal
 import time
 
 import numpy as np
+
+log = logging.getLogger("cathlab.realtime")
+
+#: The slave's default SCHED_FIFO priority (ros2_control's control node uses 50 too): mid-range,
+#: leaving room above for anything that must preempt the control loop.
+DEFAULT_RT_PRIORITY = 50
+_PR_SET_TIMERSLACK = 29
+
+
+def check_rt_priority(priority: object) -> int:
+    """``priority`` if it is a SCHED_FIFO priority (1-99) or 0 (normal scheduling), else a
+    ``ValueError`` naming it and the range."""
+    if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
+        raise ValueError(f"priority = {priority!r}: expected an integer in [0, 99] "
+                         "(0: normal scheduling)")
+    return priority
+
+
+def configure_realtime(priority: int = DEFAULT_RT_PRIORITY) -> str:
+    """Ask the kernel to run the *calling thread* under ``SCHED_FIFO`` at ``priority`` (1-99;
+    0 = do not ask) and return what it got, for the process's summary.
+
+    Threads started later by this thread inherit the policy; child processes do not
+    (``SCHED_RESET_ON_FORK``). Call it in the loop's thread after the transport and telemetry
+    threads exist, so only the control loop is promoted. Without the privilege (not root, no
+    ``CAP_SYS_NICE``, ``ulimit -r`` below ``priority``) the thread keeps normal scheduling with
+    its timer slack cut to 1 ns (a normal thread's sleeps otherwise end up to 50 us late) and a
+    warning says so: a slower loop, never a failure.
+
+    Example:
+        >>> configure_realtime(0)
+        'SCHED_OTHER (not requested)'
+    """
+    check_rt_priority(priority)
+    if priority == 0:
+        return "SCHED_OTHER (not requested)"
+    if not hasattr(os, "sched_setscheduler"):
+        return "SCHED_OTHER (SCHED_FIFO not available on this platform)"
+    policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
+    except OSError as exc:
+        why = f"SCHED_FIFO {priority} refused: {exc.strerror or exc}"
+        try:
+            ctypes.CDLL(None).prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+        log.warning("real-time scheduling: %s; running with normal scheduling (grant "
+                    "CAP_SYS_NICE or `ulimit -r %d`, or pass --rt-priority 0 to silence)",
+                    why, priority)
+        return f"SCHED_OTHER ({why})"
+    return f"SCHED_FIFO {priority}"
 
 
 class StopFlag:

@@ -53,3 +53,44 @@ def test_demo_runs_end_to_end_and_leaves_no_process_behind():
     left = [p for p in psutil.process_iter(["pid", "cmdline"])
             if domain in (p.info["cmdline"] or [])]
     assert not left, left
+
+
+def test_realtime_scheduling_is_requested_and_reported():
+    """SCHED_FIFO on the calling thread when permitted (root or RLIMIT_RTPRIO), else normal
+    scheduling with a reason; either way a description the slave reports in its summary."""
+    import os
+    import threading
+
+    from cathlab.realtime import configure_realtime
+
+    out = {}
+
+    def in_thread():  # a throwaway thread, so the test runner keeps its own policy
+        out["desc"] = configure_realtime(10)
+        out["policy"] = os.sched_getscheduler(0)
+
+    t = threading.Thread(target=in_thread)
+    t.start()
+    t.join()
+    if out["desc"].startswith("SCHED_FIFO"):
+        assert out["desc"] == "SCHED_FIFO 10"
+        assert out["policy"] & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_FIFO
+    else:
+        assert out["desc"].startswith("SCHED_OTHER (") and out["policy"] == os.SCHED_OTHER
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # this thread untouched
+    assert configure_realtime(0) == "SCHED_OTHER (not requested)"
+
+
+@pytest.mark.parametrize("bad", [-1, 100, 2.5, "50", True])
+def test_realtime_priority_out_of_range_is_refused(bad):
+    from cathlab.realtime import configure_realtime
+
+    with pytest.raises(ValueError, match=r"priority = .*expected an integer in \[0, 99\]"):
+        configure_realtime(bad)
+
+
+def test_slave_cli_refuses_a_bad_rt_priority():
+    proc = subprocess.run([sys.executable, "-m", "cathlab", "slave", "--rt-priority", "120",
+                           "--duration", "1"], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert proc.returncode == 2
+    assert "--rt-priority: priority = 120: expected an integer in [0, 99]" in proc.stderr
