@@ -146,7 +146,7 @@ def _screenshot_when_loaded(rrd: Path, out: Path, window_size: str, timeout_s: f
             time.sleep(0.25)
         else:
             raise RuntimeError(f"the viewer did not finish loading {rrd} in {timeout_s} s: {last}")
-        time.sleep(1.0)  # a few frames to lay out and draw what has arrived
+        time.sleep(8.0)  # lay out and draw what has arrived; the start-up notices fade
         client.save_screenshot(str(out))
         deadline = time.monotonic() + 10
         while not out.is_file() and time.monotonic() < deadline:
