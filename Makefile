@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml constraints.txt
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/cathlab demo --tuner drl --policy policies/paper-drl.pt --record recordings/demo.rrd
+	$(BIN)/cathlab demo --tuner drl --policy policies/paper-drl.pt --duration 40 --record recordings/demo.rrd
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -157,7 +157,7 @@ def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner:
             while not stop and master.poll() is None:
                 if any(c.proc.poll() is not None for c in demo.children if c.role != "master"):
                     break  # a node died: stop the run, report what we have
-                time.sleep(0.01)
+                inbox.wait(0.05)  # drain as states arrive, so the latency shown is the link's
                 now = time.monotonic()
                 decoded = []
                 for p in inbox.drain(now):
