@@ -11,6 +11,7 @@ run's metrics. No child is ever left behind.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import socket
@@ -21,7 +22,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cathlab.realtime import StopFlag
-from net import Keys, ProtocolError, State, ZenohBus, ZenohConfig, decode
+from net import Decoder, Keys, State, ZenohBus, ZenohConfig
+
+log = logging.getLogger("cathlab.demo")
 
 
 def free_port() -> int:
@@ -152,6 +155,7 @@ def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner:
     try:
         with ZenohBus(ZenohConfig(mode="client", connect=(demo.endpoint,))) as bus:
             inbox = bus.subscribe(Keys(demo.domain).state)
+            states = Decoder(State, log, log_first=0)  # the slave counts rejects; just skip them
             master = demo.child("master").proc
             last_print = 0.0
             while not stop and master.poll() is None:
@@ -159,12 +163,7 @@ def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner:
                     break  # a node died: stop the run, report what we have
                 inbox.wait(0.05)  # drain as states arrive, so the latency shown is the link's
                 now = time.monotonic()
-                decoded = []
-                for p in inbox.drain(now):
-                    try:
-                        decoded.append(decode(p, State))
-                    except ProtocolError:
-                        continue
+                decoded = states(inbox.drain(now))
                 if decoded:
                     # The freshest message of the batch bounds the one-way latency best.
                     lat_ms = min(now - st.t for st in decoded) * 1e3

@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from cathlab.scenario import Scenario, ScenarioError
+from net.files import atomic_write
 from slave import Gains
 from tuner import FixedTuner, Tuner, known_tuners, make_tuner
 
@@ -51,17 +50,9 @@ def save_gains(path: Path, scenario: Scenario, tuner: str, gains: dict[str, Gain
         "gains": {axis: list(g.as_tuple()) for axis, g in gains.items()},
         "details": details or {},
     }
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh, indent=2)
-            fh.write("\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as fh:
+        json.dump(doc, fh, indent=2)
+        fh.write("\n")
     return path
 
 

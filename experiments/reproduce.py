@@ -48,7 +48,6 @@ import logging
 import math
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
@@ -57,6 +56,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from net.files import atomic_write
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -310,20 +311,11 @@ def map_tasks(fn: Callable[[Any], dict], tasks: Iterable[Any], jobs: int) -> Ite
 def write_csv_atomic(path: Path, fields: Sequence[str], rows: Iterable[dict]) -> Path:
     """Write a CSV atomically (temporary file in the same folder, fsync, ``os.replace``)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(fields), lineterminator="\n")
-            w.writeheader()
-            for r in rows:
-                w.writerow({k: fmt_field(r[k]) for k in fields})
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, make_parents=True, newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(fields), lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: fmt_field(r[k]) for k in fields})
     return path
 
 
@@ -337,16 +329,10 @@ def fmt_field(v: Any) -> str:
 
 
 def write_json_atomic(path: Path, doc: Any) -> Path:
-    """Write ``doc`` as JSON atomically (temporary file, ``os.replace``)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(doc, fh, indent=2, default=str)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``doc`` as JSON atomically (temporary file, fsync, ``os.replace``)."""
+    with atomic_write(path) as fh:
+        json.dump(doc, fh, indent=2, default=str)
+        fh.write("\n")
     return path
 
 

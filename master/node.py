@@ -21,7 +21,7 @@ import logging
 import math
 
 from master.setpoints import SetpointSource
-from net import Bus, Channel, Keys, ProtocolError, Setpoint, State, decode
+from net import Bus, Channel, Decoder, Keys, Setpoint, State
 from net import telemetry as tm
 from net.telemetry import Telemetry
 
@@ -50,10 +50,15 @@ class MasterNode:
         #: (slave send time, x, tip_x) of every state received, when ``record_states``.
         self.state_log: list[tuple[float, float, float | None]] | None = [] if record_states else None
         self.state_latencies: list[float] = []
-        self.rejects = 0
+        self._decode = Decoder(State, log)
         self.current = source.value(0.0)
         self.telemetry = telemetry if telemetry is not None and telemetry.enabled else None
         self.time_origin = time_origin
+
+    @property
+    def rejects(self) -> int:
+        """Malformed State messages received (counted, logged, skipped)."""
+        return self._decode.rejects
 
     def step(self, now: float) -> None:
         """Publish a setpoint if one is due; take in the slave's state."""
@@ -70,14 +75,7 @@ class MasterNode:
             if self.telemetry is not None:
                 self.telemetry.scalar(tm.MASTER_SETPOINT, now - self.time_origin, x * 1e3)
                 self.telemetry.maybe_flush(now)
-        for p in self._state_inbox.drain(now):
-            try:
-                st = decode(p, State)
-            except ProtocolError as exc:
-                self.rejects += 1
-                if self.rejects <= 20:
-                    log.warning("rejected state: %s", exc)
-                continue
+        for st in self._decode(self._state_inbox.drain(now)):
             self.last_state = st
             self.state_latencies.append(now - st.t)
             if self.state_log is not None:

@@ -29,11 +29,12 @@ Example:
 
 from __future__ import annotations
 
+import logging
 import math
 import numbers
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, TypeVar, overload
+from typing import Any, ClassVar, Generic, TypeVar, overload
 
 import msgpack
 import numpy as np
@@ -47,6 +48,7 @@ __all__ = [
     "MODES",
     "AxisGains",
     "Command",
+    "Decoder",
     "Gains",
     "Message",
     "ProtocolError",
@@ -611,3 +613,34 @@ def decode(payload: bytes, expected: type[M] | None = None) -> M | Message:
     if expected is not None and kind != expected.TYPE:
         raise _fail("message.type", kind, repr(expected.TYPE))
     return _TYPES[kind]._from_wire(wire)  # type: ignore[return-value]
+
+
+class Decoder(Generic[M]):
+    """Decodes the payloads of one message type for a receiver that must keep running: valid
+    messages come back in order, malformed ones are counted in :attr:`rejects` and logged
+    (the first ``log_first`` of them, then silently) and never raise.
+
+    Example:
+        >>> import logging
+        >>> dec = Decoder(Setpoint, logging.getLogger("doc"), log_first=0)
+        >>> good = Setpoint(x=0.0, theta=0.0, seq=1, sender="m", t=0.0).encode()
+        >>> [m.seq for m in dec([good, b"junk", good])], dec.rejects
+        ([1, 1], 1)
+    """
+
+    def __init__(self, cls: type[M], logger: logging.Logger, log_first: int = 20) -> None:
+        self.cls = cls
+        self.log = logger
+        self.log_first = log_first
+        self.rejects = 0
+
+    def __call__(self, payloads: Iterable[bytes]) -> list[M]:
+        out: list[M] = []
+        for p in payloads:
+            try:
+                out.append(decode(p, self.cls))
+            except ProtocolError as exc:
+                self.rejects += 1
+                if self.rejects <= self.log_first:
+                    self.log.warning("rejected %s: %s", self.cls.TYPE, exc)
+        return out

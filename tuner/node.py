@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from net import Bus, Channel, Keys, ProtocolError, State, decode
+from net import Bus, Channel, Decoder, Keys, State
 from net import Gains as GainsMsg
 from net import telemetry as tm
 from net.telemetry import Telemetry
@@ -58,7 +58,7 @@ class TunerNode:
         self._next_pub: float | None = None
         self._errors: list[float] = []
         self.last_state: State | None = None
-        self.rejects = 0
+        self._decode = Decoder(State, log)
         self.published = 0
         self.telemetry = telemetry if telemetry is not None and telemetry.enabled else None
         self.time_origin = time_origin
@@ -91,19 +91,17 @@ class TunerNode:
                 tel.scalar(entity, t, float(v))
         tel.maybe_flush(now)
 
+    @property
+    def rejects(self) -> int:
+        """Malformed State messages received (counted, logged, skipped)."""
+        return self._decode.rejects
+
     def step(self, now: float) -> None:
         """Take in state; at the end of each tuning period, tune and publish."""
         if self._next_tune is None:
             self._next_tune = now + self.period
             self.publish(now)
-        for p in self._inbox.drain(now):
-            try:
-                st = decode(p, State)
-            except ProtocolError as exc:
-                self.rejects += 1
-                if self.rejects <= 20:
-                    log.warning("rejected state: %s", exc)
-                continue
+        for st in self._decode(self._inbox.drain(now)):
             self.last_state = st
             self._errors.append(st.ex * 1e3)
         if now + 1e-9 >= self._next_tune:

@@ -44,9 +44,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import platform
-import tempfile
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
@@ -54,6 +52,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from net.files import atomic_write
 from tuner.drl.agent import DqnAgent, build_network, greedy_action
 from tuner.drl.bounding import ACTION_NAMES, N_ACTIONS, BoundingActor, PolicyState
 from tuner.drl.config import DrlConfig
@@ -158,29 +157,8 @@ def save_policy(agent: DqnAgent, path: str | Path, metadata: dict[str, Any] | No
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise FileNotFoundError(f"cannot save policy {path}: folder {folder} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        # mkstemp makes the file 0600: keep the old file's mode, else an ordinary 0644
-        os.fchmod(fd, path.stat().st_mode & 0o777 if path.exists() else 0o644)
-        with os.fdopen(fd, "wb") as f:
-            _write_payload(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    try:  # make the rename itself durable (best effort: not every filesystem allows it)
-        dfd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
+    with atomic_write(path, binary=True) as f:
+        _write_payload(payload, f)
     return path
 
 
