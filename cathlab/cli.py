@@ -13,6 +13,7 @@ from pathlib import Path
 
 from cathlab.scenario import Scenario, ScenarioError, describe_fields, load_scenario
 from master import SetpointError
+from net.bus import BusConnectError
 from slave import GainError
 from tuner import known_tuners
 
@@ -466,6 +467,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ScenarioError, SetpointError, GainError) as exc:
         print(f"cathlab: error: {exc}", file=sys.stderr)
         return 2
+    except BusConnectError as exc:  # a dead or missing router / peer: not a usage error
+        print(f"cathlab: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("cathlab: interrupted", file=sys.stderr)
         return 130

@@ -56,6 +56,9 @@ def add_network_args(p: argparse.ArgumentParser, role: str) -> None:
                    help="Zenoh endpoint to listen on (peer mode)")
     g.add_argument("--mode", choices=("client", "peer"), default="client",
                    help="Zenoh mode (default client: talk through the router)")
+    g.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
+                   help="give up with an error if no router or peer answers within S s "
+                        "(default 10)")
     g.add_argument("--domain", help="key prefix cathlab/<domain>/... (default: the scenario's)")
     g.add_argument("--id", dest="sender", help=f"sender id (default {role}-<pid>)")
     if role in RECEIVES:
@@ -114,8 +117,12 @@ def zenoh_config(args: argparse.Namespace) -> ZenohConfig:
     connect = tuple(args.connect or ([] if args.listen else [DEFAULT_ROUTER]))
     from cathlab.certs import security_config
 
-    return ZenohConfig(mode=args.mode, connect=connect, listen=tuple(args.listen or ()),
-                       security=security_config(args), lease_s=LEASE_S)
+    try:
+        return ZenohConfig(mode=args.mode, connect=connect, listen=tuple(args.listen or ()),
+                           security=security_config(args), lease_s=LEASE_S,
+                           connect_timeout_s=getattr(args, "connect_timeout", 10.0))
+    except ValueError as exc:  # e.g. --connect-timeout -1, a malformed endpoint
+        raise ScenarioError(str(exc)) from None
 
 
 def _channel(scenario: Scenario, direction: str, seed: int, time_origin: float | None = None,

@@ -51,6 +51,7 @@ if TYPE_CHECKING:  # zenoh is imported lazily: the lockstep runner never loads i
 __all__ = [
     "Bus",
     "BusClosedError",
+    "BusConnectError",
     "Inbox",
     "LivelinessToken",
     "LivelinessWatch",
@@ -64,6 +65,11 @@ _POLL_S = 0.005
 
 class BusClosedError(RuntimeError):
     """An operation on a bus that has been closed."""
+
+
+class BusConnectError(ConnectionError):
+    """A Zenoh session could not be opened (no router or peer reachable at the endpoints in
+    time, or a configuration Zenoh refused); the message names the endpoints and the timeout."""
 
 
 class Inbox:
@@ -508,6 +514,18 @@ def _close_if_alive(ref: weakref.ref[ZenohBus]) -> None:
         bus.close()
 
 
+def _open_failure(config: ZenohConfig, exc: Exception) -> str:
+    why = str(exc).split(" at /", 1)[0].strip()  # drop the Rust source location
+    if "Unable to connect" in why and config.endpoints:
+        where = ", ".join(config.endpoints)
+        hint = "is `cathlab router` (or the peer) running and listening there"
+        if config.security is not None:
+            hint += ", and does it accept this process's TLS certificate and credentials"
+        return (f"cannot reach {where} within {config.connect_timeout_s:g} s (Zenoh {config.mode} "
+                f"mode): {hint}? ({why})")
+    return f"cannot open a Zenoh session ({config.mode} mode): {why}"
+
+
 class ZenohBus(Bus):
     """A bus over one eclipse-zenoh session.
 
@@ -540,7 +558,10 @@ class ZenohBus(Bus):
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._subscribers: dict[int, Any] = {}
         self._tokens: list[Any] = []
-        self._session = zenoh.open(config.to_zenoh())
+        try:
+            self._session = zenoh.open(config.to_zenoh())
+        except zenoh.ZError as exc:
+            raise BusConnectError(_open_failure(config, exc)) from None
         # Zenoh runs Python callbacks on a non-daemon thread, which would block interpreter
         # exit; closing the session first (before threads are joined) releases it.
         register = getattr(threading, "_register_atexit", None)

@@ -578,13 +578,12 @@ def _config(stack: Stack, role: str, *, certs: str = "certs", ca_from: str | Non
 
 
 def _refused(stack: Stack, role: str, **change) -> str:
-    import zenoh
-
     from net import ZenohBus
+    from net.bus import BusConnectError
 
     cfg, _ = _config(stack, role, timeout=1.0, **change)
     t0 = time.monotonic()
-    with pytest.raises(zenoh.ZError, match="Unable to connect to any of") as exc:
+    with pytest.raises(BusConnectError, match="cannot reach .* TLS certificate and credentials") as exc:
         ZenohBus(cfg).close()
     assert time.monotonic() - t0 < 10
     return str(exc.value)

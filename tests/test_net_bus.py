@@ -13,6 +13,7 @@ from net.bus import Bus, BusClosedError, Inbox, LocalBus, ZenohBus, ZenohConfig
 from net.channel import Channel, Impairments
 from net.keys import Keys, check_key_expr, key_matches
 from net.protocol import Setpoint, decode
+from procs import free_port
 
 KEYS = Keys("unit")
 
@@ -291,3 +292,28 @@ def test_zenoh_bus_close_is_idempotent_and_final() -> None:
         bus.publish(keys.state, b"x")
     with pytest.raises(BusClosedError):
         bus.subscribe(keys.state)
+
+
+def test_zenoh_bus_names_the_endpoint_it_cannot_reach() -> None:
+    from net.bus import BusConnectError
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    t0 = time.monotonic()
+    with pytest.raises(BusConnectError, match=rf"cannot reach {ep} within 0.5 s .*cathlab router"):
+        ZenohBus(ZenohConfig(mode="client", connect=[ep], connect_timeout_s=0.5))
+    assert time.monotonic() - t0 < 5.0
+
+
+def test_a_process_without_its_router_exits_with_a_clear_error() -> None:
+    import subprocess
+    import sys
+
+    from procs import ROOT
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.run([sys.executable, "-m", "cathlab", "master", "--connect", ep,
+                           "--connect-timeout", "0.5", "--duration", "1"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert proc.returncode == 1, proc.stderr
+    assert f"cathlab: error: cannot reach {ep} within 0.5 s" in proc.stderr
+    assert "Traceback" not in proc.stderr
