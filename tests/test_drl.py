@@ -362,6 +362,20 @@ def test_drl_tuner_is_registered_and_takes_its_period_from_the_policy(small_poli
     assert isinstance(t, DrlTuner) and t.period_s == FAST_ENV["period_s"]
 
 
+def test_tuner_node_says_when_the_policy_period_overrides_the_configured_one(small_policy, caplog):
+    from net import Keys, LocalBus
+    from tuner.node import TunerNode
+
+    t = make_tuner("drl", policy=small_policy[2])
+    other = t.period_s * 2
+    with caplog.at_level("WARNING", logger="cathlab.tuner"):
+        node = TunerNode(t, LocalBus(), Keys("p"), initial={"axial": BASE_GAINS, "rotation": BASE_GAINS},
+                         period_s=other)
+    assert node.period == t.period_s
+    assert f"DrlTuner runs every {t.period_s:g} s (its own period); the configured {other:g} s" \
+        in caplog.text
+
+
 def test_drl_tuner_commands_the_envs_gains_step_for_step(learnt, tmp_path):
     agent, _ = learnt
     path = save_policy(agent, tmp_path / "p.pt")

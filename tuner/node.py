@@ -45,6 +45,9 @@ class TunerNode:
         period = getattr(tuner, "period_s", None) or period_s
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"period_s = {period!r}: expected a finite period > 0 s")
+        if abs(period - period_s) > 1e-9:  # e.g. a DRL policy trained on other windows
+            log.warning("tuning period: %s runs every %g s (its own period); the configured "
+                        "%g s is not used", type(tuner).__name__, period, period_s)
         self.tuner = tuner
         self.bus = bus
         self.keys = keys
