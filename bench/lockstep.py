@@ -2,7 +2,11 @@
 ``mj_step`` on the same MuJoCo model, measured in the same run.
 
 The two loops are timed alternately, several rounds, and the best round of each is kept, so a
-noisy neighbour slows both alike. The last line is the ratio (goal: >= 0.3).
+noisy neighbour slows both alike. The ratio line is the goal (>= 0.3). A last figure is the
+whole lockstep runner on the paper scenario (master, slave and tuner nodes over a ``LocalBus``,
+100 ms channel delay, messages encoded and decoded as on the wire): its ticks per second
+against the bare control tick, i.e. what the nodes and the protocol cost on top, and its
+real-time factor.
 
     python bench/lockstep.py [--ticks N] [--rounds R] [--variant rigid|friction|backlash]
 """
@@ -10,6 +14,7 @@ noisy neighbour slows both alike. The last line is the ratio (goal: >= 0.3).
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import mujoco
@@ -52,6 +57,31 @@ def main() -> None:
     print(f"raw mj_step        {best_raw:12,.0f} steps/s")
     print(f"full control tick  {best_tick:12,.0f} ticks/s  ({1e6 / best_tick:.2f} us/tick)")
     print(f"ratio tick/mj_step {best_tick / best_raw:.3f}")
+    if args.variant == "rigid":
+        run_s, n_ticks, rtf = lockstep_run()
+        print(f"lockstep runner    {n_ticks / run_s:12,.0f} ticks/s  (paper scenario, "
+              f"{n_ticks * 1e-3:.0f} s simulated in {run_s:.2f} s: {rtf:.0f}x real time)")
+        print(f"ratio runner/tick  {n_ticks / run_s / best_tick:.3f}")
+
+
+def lockstep_run(setpoints: int = 40, rounds: int = 3) -> tuple[float, int, float]:
+    """Wall time, control ticks and real-time factor of a paper-scenario lockstep run."""
+    from pathlib import Path
+
+    from cathlab.lockstep import run_lockstep
+    from cathlab.scenario import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml",
+                       overrides=[f"setpoints.count={setpoints}"])
+    run_lockstep(sc.with_overrides(["setpoints.count=2"]))  # warm-up: imports, first MJCF
+    wall = math.inf
+    for _ in range(rounds):  # the best of a few, like the loops above
+        t0 = time.perf_counter()
+        res = run_lockstep(sc)
+        wall = min(wall, time.perf_counter() - t0)
+    n = len(res.t)  # one sample per control tick
+    sim_s = n * sc.controller.dt
+    return wall, n, sim_s / wall
 
 
 if __name__ == "__main__":

@@ -129,7 +129,10 @@ class Inbox:
         if not horizon >= 0.0:
             raise ValueError(f"horizon = {horizon!r}: expected >= 0 s")
         queue, channel = self._queue, self.channel
-        self._event.clear()
+        if self._event.is_set():  # clear() takes a lock: skip it when there is nothing to clear
+            self._event.clear()
+        if not queue and channel.is_passthrough:
+            return []
         while queue:
             payload, arrival = queue.popleft()
             channel.offer(payload, now if arrival is None or arrival > now else arrival)
@@ -294,6 +297,7 @@ class LocalBus(Bus):
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._inboxes: list[Inbox] = []
+        self._routes: dict[str, tuple[Inbox, ...]] = {}  # key -> matching inboxes (a cache)
         self._tokens: dict[int, str] = {}
         self._watches: list[LivelinessWatch] = []
         self._next_token = 0
@@ -307,9 +311,12 @@ class LocalBus(Bus):
     def publish(self, key: str, payload: bytes) -> None:
         """Append ``payload`` to every inbox whose key expression matches ``key``."""
         self._check_open()
-        check_key_expr(key, wildcards=False)
-        with self._lock:
-            targets = [i for i in self._inboxes if key_matches(i.key, key)]
+        targets = self._routes.get(key)
+        if targets is None:  # first publish on this key since the subscriptions changed
+            check_key_expr(key, wildcards=False)
+            with self._lock:
+                targets = self._routes[key] = tuple(i for i in self._inboxes
+                                                    if key_matches(i.key, key))
         for inbox in targets:
             inbox.push(payload)
 
@@ -320,6 +327,7 @@ class LocalBus(Bus):
         inbox = Inbox(key, channel, on_close=self._remove_inbox)
         with self._lock:
             self._inboxes.append(inbox)
+            self._routes = {}
         return inbox
 
     def wait_matching(self, key: str, timeout_s: float = 5.0) -> bool:
@@ -361,6 +369,7 @@ class LocalBus(Bus):
             self._closed = True
             inboxes, watches = list(self._inboxes), list(self._watches)
             self._inboxes.clear()
+            self._routes = {}
             self._watches.clear()
             self._tokens.clear()
         for inbox in inboxes:
@@ -372,6 +381,7 @@ class LocalBus(Bus):
         with self._lock:
             if inbox in self._inboxes:
                 self._inboxes.remove(inbox)
+                self._routes = {}
 
     def _remove_watch(self, watch: LivelinessWatch) -> None:
         with self._lock:

@@ -424,6 +424,12 @@ class State(_Message):
 
     @classmethod
     def _from_wire(cls, wire: Mapping[Any, Any]) -> State:
+        fast = _state_fast(cls, wire)
+        return fast if fast is not None else cls._from_wire_checked(wire)
+
+    @classmethod
+    def _from_wire_checked(cls, wire: Mapping[Any, Any]) -> State:
+        """The validating decoder (every field through the constructor's checks)."""
         kwargs = _pick(wire, *_HEADER_KEYS, *_STATE_FLOATS, "sp_seq", "stale_drops", "rejects")
         kwargs["sim_t"] = wire.get("sim_t", _MISSING)
         kwargs["tip_x"] = wire.get("tip_x")
@@ -433,6 +439,61 @@ class State(_Message):
         kwargs["gains_axial"] = gains.get("axial", _MISSING)
         kwargs["gains_rotation"] = gains.get("rotation", _MISSING)
         return cls(**kwargs)
+
+
+def _finite(v: Any) -> bool:
+    return type(v) is float and v - v == 0.0  # False for nan and +-inf
+
+
+def _fast_gains(v: Any) -> AxisGains | None:
+    if type(v) is not list or len(v) != 3:
+        return None
+    kp, ki, kd = v
+    if not (_finite(kp) and _finite(ki) and _finite(kd)
+            and 0.0 <= kp <= GAIN_MAX and 0.0 <= ki <= GAIN_MAX and 0.0 <= kd <= GAIN_MAX):
+        return None
+    g = object.__new__(AxisGains)
+    object.__setattr__(g, "kp", kp)
+    object.__setattr__(g, "ki", ki)
+    object.__setattr__(g, "kd", kd)
+    return g
+
+
+def _state_fast(cls: type[State], wire: Mapping[Any, Any]) -> State | None:
+    """The State decoder's fast path: a message with exactly the wire types, every value in
+    range, is built without the validating constructor (same result, about 5x quicker: the
+    tuner, the master and the lockstep runner decode every state). Anything else returns
+    None and takes the validating path, which names what is wrong."""
+    g = wire.get
+    values = {name: g(name) for name in _STATE_FLOATS}
+    if not all(_finite(v) for v in values.values()):
+        return None
+    seq, sender, t, sim_t = g("seq"), g("sender"), g("t"), g("sim_t")
+    sp_seq, stale, rejects = g("sp_seq"), g("stale_drops"), g("rejects")
+    tip_x, mode, sp_sender = g("tip_x"), g("mode", "running"), g("sp_sender")
+    gains = g("gains")
+    if not (type(seq) is int and 0 <= seq <= MAX_UINT
+            and type(sender) is str and 0 < len(sender) <= MAX_SENDER_LEN
+            and _finite(t) and _finite(sim_t) and sim_t >= 0.0
+            and type(sp_seq) is int and -1 <= sp_seq <= MAX_UINT
+            and type(stale) is int and 0 <= stale <= MAX_UINT
+            and type(rejects) is int and 0 <= rejects <= MAX_UINT
+            and (tip_x is None or _finite(tip_x))
+            and type(mode) is str and mode in MODES
+            and (sp_sender is None or (type(sp_sender) is str
+                                       and 0 < len(sp_sender) <= MAX_SENDER_LEN))
+            and type(gains) is dict):
+        return None
+    axial, rotation = _fast_gains(gains.get("axial")), _fast_gains(gains.get("rotation"))
+    if axial is None or rotation is None:
+        return None
+    obj = object.__new__(cls)
+    values.update(seq=seq, sender=sender, t=t, sim_t=sim_t, sp_seq=sp_seq, stale_drops=stale,
+                  rejects=rejects, tip_x=tip_x, mode=mode, sp_sender=sp_sender,
+                  gains_axial=axial, gains_rotation=rotation)
+    for name, value in values.items():
+        object.__setattr__(obj, name, value)
+    return obj
 
 
 def _gains_map(where: str, wire: Mapping[Any, Any]) -> dict[Any, Any]:

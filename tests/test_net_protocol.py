@@ -20,6 +20,7 @@ from net.protocol import (
     Setpoint,
     State,
     Status,
+    _state_fast,
     decode,
 )
 
@@ -341,3 +342,30 @@ def test_fuzz_mutated_fields(msg: Any, data: st.DataObject) -> None:
         else:
             wire[key] = data.draw(field_values)
     check_decode(msgpack.packb(wire, use_bin_type=True))
+
+
+@settings(FUZZ, max_examples=400)
+@given(st.sampled_from([m for m in EXAMPLES if isinstance(m, State)]), st.data())
+def test_state_fast_path_agrees_with_the_validating_decoder(msg: State, data: st.DataObject) -> None:
+    """Whatever the wire map, the fast path either declines (None) or builds exactly the State
+    the validating decoder builds; it never accepts what the validating decoder rejects."""
+    wire = msgpack.unpackb(msg.encode())
+    for _ in range(data.draw(st.integers(0, 3))):
+        key = data.draw(st.sampled_from(sorted(wire)) | st.sampled_from(FIELD_NAMES))
+        if data.draw(st.booleans()):
+            wire.pop(key, None)
+        else:
+            wire[key] = data.draw(field_values | st.floats(allow_nan=True, allow_infinity=True))
+    fast = _state_fast(State, wire)
+    try:
+        checked = State._from_wire_checked(wire)
+    except ProtocolError:
+        assert fast is None
+        return
+    assert fast is None or fast == checked
+
+
+def test_state_fast_path_takes_the_common_message() -> None:
+    for msg in (make_state(), make_state(tip_x=None, sp_seq=-1, sp_sender="m-1", mode="hold")):
+        wire = msgpack.unpackb(msg.encode())
+        assert _state_fast(State, wire) == msg
