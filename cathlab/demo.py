@@ -133,7 +133,8 @@ def _status_line(st: State, lat_ms: float) -> str:
     g = st.gains_axial
     return (f"t={st.sim_t:7.2f}s  sp={(st.ex + st.x) * 1e3:7.4f}mm  x={st.x * 1e3:7.4f}mm  "
             f"e={st.ex * 1e3:+.4f}mm  kp={g.kp:.3g} ki={g.ki:.3g} kd={g.kd:.3g}  "
-            f"state latency={lat_ms:5.1f}ms  stale={st.stale_drops} rejects={st.rejects}")
+            f"state latency={lat_ms:5.1f}ms  loss={(st.sp_loss or 0.0) * 100:.1f}%  "
+            f"stale={st.stale_drops} rejects={st.rejects}")
 
 
 def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner: str | None,

@@ -360,7 +360,9 @@ class State(_Message):
     ``sp_seq`` is the ``seq`` of the setpoint applied (-1 if none yet) and ``sp_sender`` its
     sender (optional); ``mode`` the slave's safety mode (one of :data:`MODES`); ``stale_drops`` and
     ``rejects`` count setpoints dropped as stale and rejected as invalid; ``sim_t`` >= 0 is the
-    slave's simulation time [s]; ``tip_x`` is the catheter tip position [m] if the plant has one.
+    slave's simulation time [s]; ``tip_x`` is the catheter tip position [m] if the plant has one;
+    ``sp_loss`` the fraction of the master's setpoints (by their seq span) that never reached
+    the slave, in [0, 1] (optional).
 
     Example:
         >>> g = AxisGains(kp=1.2, ki=1.0, kd=0.01)
@@ -389,6 +391,7 @@ class State(_Message):
     tip_x: float | None = None
     mode: str = "running"
     sp_sender: str | None = None
+    sp_loss: float | None = None
 
     def __post_init__(self) -> None:
         self._check_header()
@@ -404,6 +407,8 @@ class State(_Message):
         _set(self, "tip_x", _optional_float("State.tip_x", self.tip_x))
         if self.sp_sender is not None:
             _set(self, "sp_sender", _str("State.sp_sender", self.sp_sender, MAX_SENDER_LEN))
+        if self.sp_loss is not None:
+            _set(self, "sp_loss", _float("State.sp_loss", self.sp_loss, 0.0, 1.0, note="or None"))
 
     def _body(self) -> dict[str, Any]:
         body: dict[str, Any] = {name: getattr(self, name) for name in _STATE_FLOATS}
@@ -420,6 +425,8 @@ class State(_Message):
         body["mode"] = self.mode
         if self.sp_sender is not None:
             body["sp_sender"] = self.sp_sender
+        if self.sp_loss is not None:
+            body["sp_loss"] = self.sp_loss
         return body
 
     @classmethod
@@ -435,6 +442,7 @@ class State(_Message):
         kwargs["tip_x"] = wire.get("tip_x")
         kwargs["mode"] = wire.get("mode", "running")
         kwargs["sp_sender"] = wire.get("sp_sender")
+        kwargs["sp_loss"] = wire.get("sp_loss")
         gains = _gains_map("State.gains", wire)
         kwargs["gains_axial"] = gains.get("axial", _MISSING)
         kwargs["gains_rotation"] = gains.get("rotation", _MISSING)
@@ -470,7 +478,7 @@ def _state_fast(cls: type[State], wire: Mapping[Any, Any]) -> State | None:
         return None
     seq, sender, t, sim_t = g("seq"), g("sender"), g("t"), g("sim_t")
     sp_seq, stale, rejects = g("sp_seq"), g("stale_drops"), g("rejects")
-    tip_x, mode, sp_sender = g("tip_x"), g("mode", "running"), g("sp_sender")
+    tip_x, mode, sp_sender, sp_loss = g("tip_x"), g("mode", "running"), g("sp_sender"), g("sp_loss")
     gains = g("gains")
     if not (type(seq) is int and 0 <= seq <= MAX_UINT
             and type(sender) is str and 0 < len(sender) <= MAX_SENDER_LEN
@@ -479,6 +487,7 @@ def _state_fast(cls: type[State], wire: Mapping[Any, Any]) -> State | None:
             and type(stale) is int and 0 <= stale <= MAX_UINT
             and type(rejects) is int and 0 <= rejects <= MAX_UINT
             and (tip_x is None or _finite(tip_x))
+            and (sp_loss is None or (_finite(sp_loss) and 0.0 <= sp_loss <= 1.0))
             and type(mode) is str and mode in MODES
             and (sp_sender is None or (type(sp_sender) is str
                                        and 0 < len(sp_sender) <= MAX_SENDER_LEN))
@@ -489,7 +498,7 @@ def _state_fast(cls: type[State], wire: Mapping[Any, Any]) -> State | None:
         return None
     obj = object.__new__(cls)
     values.update(seq=seq, sender=sender, t=t, sim_t=sim_t, sp_seq=sp_seq, stale_drops=stale,
-                  rejects=rejects, tip_x=tip_x, mode=mode, sp_sender=sp_sender,
+                  rejects=rejects, tip_x=tip_x, mode=mode, sp_sender=sp_sender, sp_loss=sp_loss,
                   gains_axial=axial, gains_rotation=rotation)
     for name, value in values.items():
         object.__setattr__(obj, name, value)

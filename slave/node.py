@@ -276,7 +276,7 @@ class SlaveNode:
         tel.scalar(tm.GAINS_KI, t, g.ki)
         tel.scalar(tm.GAINS_KD, t, g.kd)
         tel.scalar(tm.LINK_STALE_DROPS, t, float(st.stale_drops))
-        tel.scalar(tm.LINK_LOSS, t, self.setpoint_loss())
+        tel.scalar(tm.LINK_LOSS, t, st.sp_loss)
         if self.latencies:
             tel.scalar(tm.LINK_LATENCY_MS, t, self.latencies[-1] * 1e3)
 
@@ -298,6 +298,7 @@ class SlaveNode:
             sp_sender=self._last_sp[0] if self._last_sp else None,
             stale_drops=self.stats["stale_drops"], rejects=self.stats["rejects"],
             sim_t=plant.time, tip_x=plant.tip_position(), mode=self._mode,
+            sp_loss=min(1.0, max(0.0, self.setpoint_loss())),
             seq=self._seq, sender=self.sender, t=now,
         )
 

@@ -56,6 +56,7 @@ EXAMPLES = [
     Setpoint(**HEADER, x=-0.5, theta=4 * math.pi),
     make_state(),
     make_state(tip_x=None, sp_seq=-1),
+    make_state(sp_loss=0.05),
     Gains(**HEADER, axial=G, rotation=G, source="drl"),
     Gains(**HEADER, axial=[0.0, 0.0, 1000.0], source="zn"),
     Status(**HEADER, role="slave", state="running", rate_hz=1000.0, note="ok"),
@@ -131,6 +132,7 @@ CONSTRUCTOR_ERRORS = [
     (State, {"rejects": 0.5}, "State.rejects = 0.5: expected an int in [0, 2**64-1]"),
     (State, {"sim_t": -1.0}, "State.sim_t = -1.0: expected a finite float >= 0 s"),
     (State, {"tip_x": math.nan}, "State.tip_x = nan: expected a finite float (or None)"),
+    (State, {"sp_loss": 1.5}, "State.sp_loss = 1.5: expected a finite float in [0, 1] (or None)"),
     (Gains, {"axial": [0, 0, -1]}, "Gains.gains.axial.kd = -1: expected a finite float in [0, "),
     (Gains, {"rotation": "x"}, "Gains.gains.rotation = 'x': expected a [kp, ki, kd] list"),
     (Gains, {"source": ""}, "Gains.source = '': expected a str of 1..32 characters"),
@@ -270,7 +272,7 @@ structures = st.recursive(
 
 FIELD_NAMES = sorted(
     {"v", "type", "seq", "sender", "t", "x", "theta", "xdot", "thetadot", "ex", "etheta"}
-    | {"ux", "utheta", "gains", "sp_seq", "stale_drops", "rejects", "sim_t", "tip_x"}
+    | {"ux", "utheta", "gains", "sp_seq", "stale_drops", "rejects", "sim_t", "tip_x", "sp_loss"}
     | {"source", "role", "state", "rate_hz", "note", "axial", "rotation"}
 )
 field_values = (
@@ -366,6 +368,7 @@ def test_state_fast_path_agrees_with_the_validating_decoder(msg: State, data: st
 
 
 def test_state_fast_path_takes_the_common_message() -> None:
-    for msg in (make_state(), make_state(tip_x=None, sp_seq=-1, sp_sender="m-1", mode="hold")):
+    for msg in (make_state(), make_state(tip_x=None, sp_seq=-1, sp_sender="m-1", mode="hold",
+                                         sp_loss=0.25)):
         wire = msgpack.unpackb(msg.encode())
         assert _state_fast(State, wire) == msg
