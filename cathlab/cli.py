@@ -22,6 +22,28 @@ SHIPPED = Path(__file__).resolve().parents[1] / "scenarios"
 DEFAULT_SCENARIO = "paper"
 
 
+MAX_SEED = 2**31 - 1
+
+
+def int_in(lo: int, hi: int | None = None):
+    """An argparse ``type``: an integer in ``[lo, hi]``, else a usage error naming the range."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < lo or (hi is not None and value > hi):
+            rng = f"in [{lo}, {hi}]" if hi is not None else f">= {lo}"
+            raise argparse.ArgumentTypeError(f"{text!r}: expected an integer {rng}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+SEED = int_in(0, MAX_SEED)
+
+
 def resolve_scenario(name: str) -> Path:
     """A path as given, else ``scenarios/NAME.toml`` (cwd first, then the shipped folder)."""
     p = Path(name)
@@ -256,12 +278,7 @@ def _process_scenario(args: argparse.Namespace, role: str) -> Scenario:
 
 def cmd_slave(args: argparse.Namespace) -> int:
     from cathlab.processes import run_slave
-    from cathlab.realtime import check_rt_priority
 
-    try:
-        check_rt_priority(args.rt_priority)
-    except ValueError as exc:
-        raise ScenarioError(f"--rt-priority: {exc}") from None
     return run_slave(_process_scenario(args, "slave"), args)
 
 
@@ -319,7 +336,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--tuner", choices=known_tuners(), help="tuner to use (overrides tuner.name)")
     r.add_argument("--gains", type=Path, metavar="FILE", help="run with gains saved by cathlab tune")
     r.add_argument("--policy", type=Path, metavar="FILE", help="policy file for --tuner drl")
-    r.add_argument("--seed", type=int, help="seed (overrides the scenario's)")
+    r.add_argument("--seed", type=SEED, help="seed (overrides the scenario's)")
     r.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     r.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")
     r.add_argument("--viewer", metavar="URL", help="stream to a live Rerun viewer (gRPC URL)")
@@ -338,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--loss", type=float, help="Bernoulli loss probability on received messages")
     d.add_argument("--tuner", choices=known_tuners(), help="tuner to use")
     d.add_argument("--policy", type=Path, metavar="FILE", help="policy file for --tuner drl")
-    d.add_argument("--seed", type=int, help="seed (lockstep only)")
+    d.add_argument("--seed", type=SEED, help="seed (lockstep only)")
     d.add_argument("--lockstep", action="store_true",
                    help="run the scenario in one process on a virtual clock instead")
     d.add_argument("--live", action="store_true", help="live status line even when not a tty")
@@ -348,12 +365,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser("train", help="train the paper's DRL tuner and save a policy file")
     scenario_args(tr, optional=True)
-    tr.add_argument("--episodes", type=int, default=20, help="episodes (paper: 20)")
-    tr.add_argument("--steps", type=int, default=100, help="tuning steps per episode (paper: 100)")
-    tr.add_argument("--seed", type=int, default=0, help="seed (training is deterministic on CPU)")
+    tr.add_argument("--episodes", type=int_in(1), default=20, help="episodes (paper: 20)")
+    tr.add_argument("--steps", type=int_in(1), default=100,
+                    help="tuning steps per episode (paper: 100)")
+    tr.add_argument("--seed", type=SEED, default=0, help="seed (training is deterministic on CPU)")
     tr.add_argument("--out", default="policies/drl.pt", metavar="FILE.pt",
                     help="policy file (curves go to FILE.png)")
-    tr.add_argument("--eval-episodes", type=int, default=3,
+    tr.add_argument("--eval-episodes", type=int_in(1), default=3,
                     help="held-out evaluation episodes after training (default 3)")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=cmd_train, tuner_override=False)
@@ -377,9 +395,9 @@ def build_parser() -> argparse.ArgumentParser:
     scenario_args(tu)
     tu.add_argument("--tuner", required=True, choices=("zn", "fuzzy", "optimal", "fixed"))
     tu.add_argument("--out", metavar="FILE", help="gains file (default tuned/<scenario>.<tuner>.json)")
-    tu.add_argument("--maxiter", type=int, default=15, help="optimal: DE generations (default 15)")
-    tu.add_argument("--popsize", type=int, default=8, help="optimal: DE population factor (default 8)")
-    tu.add_argument("--workers", type=int, default=1, help="optimal: processes (default 1)")
+    tu.add_argument("--maxiter", type=int_in(1), default=15, help="optimal: DE generations (default 15)")
+    tu.add_argument("--popsize", type=int_in(1), default=8, help="optimal: DE population factor (default 8)")
+    tu.add_argument("--workers", type=int_in(1), default=1, help="optimal: processes (default 1)")
     tu.set_defaults(func=cmd_tune, tuner_override=False)
 
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
@@ -403,7 +421,8 @@ def build_parser() -> argparse.ArgumentParser:
         if role == "slave":
             sp.add_argument("--warmup", type=float, default=1.0, metavar="S",
                             help="deadline statistics start after S seconds (default 1)")
-            sp.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY, metavar="N",
+            sp.add_argument("--rt-priority", type=int_in(0, 99), default=DEFAULT_RT_PRIORITY,
+                            metavar="N",
                             help="run the control loop under SCHED_FIFO at priority N, 1-99, "
                                  f"when permitted (default {DEFAULT_RT_PRIORITY}; 0: normal "
                                  "scheduling)")

@@ -545,11 +545,13 @@ def reproduce(trials: int = 10, setpoints: int = 100, out: Path = Path("results/
 
 def build_parser() -> argparse.ArgumentParser:
     """``cathlab reproduce [options]``."""
+    from cathlab.cli import int_in
+
     p = argparse.ArgumentParser(prog="cathlab reproduce",
                                 description="The paper's evaluation: trials x setpoints ~ "
                                 "N(0.1, 0.05) mm per tuning method, paired by seed.")
-    p.add_argument("--trials", type=int, default=10, help="trials; trial k uses seed k (default 10)")
-    p.add_argument("--setpoints", type=int, default=100, help="setpoints per trial (default 100)")
+    p.add_argument("--trials", type=int_in(1), default=10, help="trials; trial k uses seed k (default 10)")
+    p.add_argument("--setpoints", type=int_in(1), default=100, help="setpoints per trial (default 100)")
     p.add_argument("--out", type=Path, default=Path("results/reproduce"),
                    help="output folder (default results/reproduce)")
     p.add_argument("--methods", default=",".join(METHODS),
@@ -558,7 +560,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"DRL policy file (default {DEFAULT_POLICY}); missing: drl is skipped")
     p.add_argument("--scenario", default=DEFAULT_SCENARIO,
                    help=f"scenario file or shipped name (default {DEFAULT_SCENARIO})")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--jobs", type=int_in(1), default=2, help="worker processes (default 2)")
     p.add_argument("--optimal-seed", type=int, default=OPTIMAL_SEED,
                    help=f"held-out seed the optimal gains are tuned on (default {OPTIMAL_SEED})")
     p.add_argument("--optimal-maxiter", type=int, default=8, help="optimal: DE generations (default 8)")

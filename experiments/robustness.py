@@ -170,14 +170,16 @@ def plot(out: Path, rows: list[dict], methods: list[str], plants: list[str]) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
+    from cathlab.cli import int_in
+
     ap = argparse.ArgumentParser(prog="cathlab robustness", description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("results/robustness"))
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--setpoints", type=int, default=20)
+    ap.add_argument("--seeds", type=int_in(1), default=3)
+    ap.add_argument("--setpoints", type=int_in(1), default=20)
     ap.add_argument("--methods", default="fixed,zn,fuzzy,drl")
     ap.add_argument("--plants", default=",".join(PLANTS))
     ap.add_argument("--policy", type=Path, default=ROOT / "policies" / "paper-drl.pt")
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--jobs", type=int_in(1), default=2)
     args = ap.parse_args(argv)
     try:
         out = robustness(args.out, seeds=args.seeds, setpoints=args.setpoints,

@@ -607,13 +607,15 @@ def plot_error_vs_delay(rows: list[dict[str, str]], out: Path) -> list[Path]:
 
 def build_parser() -> argparse.ArgumentParser:
     """``cathlab sweep [options]``."""
+    from cathlab.cli import int_in
+
     p = argparse.ArgumentParser(prog="cathlab sweep",
                                 description="Network-impairment sweep: delay x jitter x loss x "
                                 "method x seed x topology, resumable.")
     p.add_argument("--grid", default="small",
                    help="grid file or shipped name (small, default; default: small)")
     p.add_argument("--out", type=Path, help="output folder (default results/sweep-<grid name>)")
-    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--jobs", type=int_in(1), default=2, help="worker processes (default 2)")
     p.add_argument("--ray", metavar="ADDRESS",
                    help="run lockstep cells on a Ray cluster (e.g. auto, ray://host:10001; local "
                    "starts one here); needs `pip install ray`")

@@ -99,3 +99,22 @@ def test_master_topology_puts_the_network_inside_the_loop():
     # with no impairment the two topologies are the same loop
     plain = run_lockstep(load_scenario(SCENARIOS / "paper.toml", overrides=["setpoints.count=6"]))
     assert (none.carriage == plain.carriage).all()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["train", "--episodes", "0"], "argument --episodes: '0': expected an integer >= 1"),
+    (["train", "--steps", "-5"], "argument --steps: '-5': expected an integer >= 1"),
+    (["run", "paper", "--seed", "-1"], "argument --seed: '-1': expected an integer in [0, 2147483647]"),
+    (["demo", "--seed", "x"], "argument --seed: 'x': expected an integer in [0, 2147483647]"),
+    (["tune", "paper", "--tuner", "optimal", "--workers", "0"], "argument --workers: '0'"),
+    (["sweep", "--jobs", "-3"], "argument --jobs: '-3': expected an integer >= 1"),
+    (["reproduce", "--trials", "0"], "argument --trials: '0': expected an integer >= 1"),
+    (["robustness", "--seeds", "0"], "argument --seeds: '0': expected an integer >= 1"),
+])
+def test_bad_integers_are_usage_errors_naming_the_range(argv, message, capsys):
+    from cathlab.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err

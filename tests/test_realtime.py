@@ -93,4 +93,4 @@ def test_slave_cli_refuses_a_bad_rt_priority():
     proc = subprocess.run([sys.executable, "-m", "cathlab", "slave", "--rt-priority", "120",
                            "--duration", "1"], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert proc.returncode == 2
-    assert "--rt-priority: priority = 120: expected an integer in [0, 99]" in proc.stderr
+    assert "argument --rt-priority: '120': expected an integer in [0, 99]" in proc.stderr
