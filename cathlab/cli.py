@@ -17,8 +17,9 @@ from net.bus import BusConnectError
 from slave import GainError
 from tuner import known_tuners
 
-#: Shipped scenarios live at the repository root; a bare name like ``paper`` resolves there.
-SHIPPED = Path(__file__).resolve().parents[1] / "scenarios"
+#: Shipped scenarios are package data (``cathlab/scenarios/``, also reachable as ``scenarios/``
+#: at the repository root); a bare name like ``paper`` resolves there.
+SHIPPED = Path(__file__).resolve().parent / "scenarios"
 DEFAULT_SCENARIO = "paper"
 
 

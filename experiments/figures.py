@@ -14,6 +14,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from cathlab.cli import SHIPPED  # noqa: E402
 from cathlab.lockstep import run_lockstep  # noqa: E402
 from cathlab.scenario import load_scenario  # noqa: E402
 
@@ -22,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def lockstep_paper(out: Path) -> Path:
     runs = {
-        v: run_lockstep(load_scenario(ROOT / "scenarios" / "paper.toml",
+        v: run_lockstep(load_scenario(SHIPPED / "paper.toml",
                                       overrides=["setpoints.count=12", f"plant.variant={v}"]))
         for v in ("rigid", "backlash")
     }

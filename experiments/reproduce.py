@@ -85,13 +85,18 @@ TRAINING_FIELDS = ("episode", "steps", "total_reward", "mean_reward", "final_err
 # -- paths ---------------------------------------------------------------------------------
 def resolve_path(path: str | Path, *, what: str = "file") -> Path:
     """``path`` as given if it exists, else relative to the repository root; a bare scenario
-    name (``paper``) means ``scenarios/<name>.toml``. Missing: the path as given, absolute."""
+    name (``paper``) or ``scenarios/<name>.toml`` means the shipped scenario. Missing: the path
+    as given, absolute."""
+    from cathlab.cli import SHIPPED
+
     p = Path(path)
     candidates = [p]
     if not p.is_absolute():
         candidates.append(ROOT / p)
         if what == "scenario" and p.suffix == "" and len(p.parts) == 1:
-            candidates.append(ROOT / "scenarios" / f"{p.name}.toml")
+            candidates.append(SHIPPED / f"{p.name}.toml")
+        elif what == "scenario" and p.parts[:1] == ("scenarios",) and len(p.parts) == 2:
+            candidates.append(SHIPPED / p.name)  # an installed package has no repository root
     for c in candidates:
         if c.exists():
             return c.resolve()

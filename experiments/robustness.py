@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cathlab.cli import SHIPPED
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Plant changes, as scenario overrides of the nominal rigid plant (mass 20 kg, damping 100 N s/m).
@@ -87,7 +89,7 @@ def robustness(out: Path, *, seeds: int = 3, setpoints: int = 20,
                methods: tuple[str, ...] = ("fixed", "zn", "fuzzy", "drl"),
                policy: Path = ROOT / "policies" / "paper-drl.pt",
                plants: tuple[str, ...] = tuple(PLANTS), jobs: int = 2,
-               scenario: Path = ROOT / "scenarios" / "paper.toml",
+               scenario: Path = SHIPPED / "paper.toml",
                flexible_setpoints: int | None = 10) -> Path:
     """Run the grid and write its files; returns ``out``."""
     out.mkdir(parents=True, exist_ok=True)

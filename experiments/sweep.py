@@ -75,7 +75,6 @@ import numpy as np
 from experiments.reproduce import (
     METHODS,
     OPTIMAL_SEED,
-    ROOT,
     MethodSpec,
     RunTask,
     fmt_field,
@@ -89,7 +88,7 @@ from experiments.reproduce import (
 )
 from experiments.stats import UNSTABLE_MM, t_ci
 
-GRIDS = ROOT / "experiments" / "grids"
+GRIDS = Path(__file__).resolve().parent / "grids"  # package data
 TOPOLOGIES = ("slave", "master")
 TRANSPORTS = ("lockstep", "zenoh")
 KEY_FIELDS = ("transport", "topology", "method", "delay_ms", "jitter_ms", "loss", "seed")
