@@ -118,3 +118,12 @@ def test_bad_integers_are_usage_errors_naming_the_range(argv, message, capsys):
         main(argv)
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_closed_pipe_is_not_a_traceback():
+    from procs import ROOT
+
+    # `true` exits before cathlab has imported, so every write meets a closed pipe
+    r = subprocess.run(f"{sys.executable} -m cathlab params paper | true", shell=True,
+                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr, r.stderr
