@@ -469,7 +469,7 @@ def _fast_gains(v: Any) -> AxisGains | None:
 
 def _state_fast(cls: type[State], wire: Mapping[Any, Any]) -> State | None:
     """The State decoder's fast path: a message with exactly the wire types, every value in
-    range, is built without the validating constructor (same result, about 5x quicker: the
+    range, is built without the validating constructor (same result, about 2x quicker: the
     tuner, the master and the lockstep runner decode every state). Anything else returns
     None and takes the validating path, which names what is wrong."""
     g = wire.get
