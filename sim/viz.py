@@ -32,6 +32,7 @@ from __future__ import annotations
 from typing import Any
 
 import mujoco
+import numpy as np
 
 #: Entity name (under ``world/``) -> MJCF body name.
 BODY_ENTITIES: dict[str, str] = {"carriage": "carriage", "catheter": "roller", "tip": "tip"}
@@ -93,7 +94,10 @@ def geom_shapes(model: mujoco.MjModel) -> list[dict[str, Any]]:
     ``<body entity>/geom<k>`` for a body's k-th geom, drawn in that body's frame), ``kind``,
     ``pos`` (m, in the parent frame), ``quat_xyzw``, ``rgba`` (0..1) and the kind's sizes:
     ``half_size`` (box), ``radius`` and ``half_length`` (capsule, cylinder: along local z,
-    centred on ``pos``), ``radius`` (sphere). Other geom types are skipped.
+    centred on ``pos``), ``radius`` (sphere). Other geom types are skipped. A capsule also has
+    ``start``, the centre of its -z end cap (m, parent frame): MuJoCo centres a capsule on its
+    position, a viewer's capsule starts at one end and runs ``2 * half_length`` along +z (the
+    generic shapes :meth:`net.telemetry.Telemetry.log_shapes` draws).
 
     Example:
         >>> from sim import Plant, PlantParams
@@ -134,6 +138,11 @@ def geom_shapes(model: mujoco.MjModel) -> list[dict[str, Any]]:
         else:
             shape["radius"] = float(size[0])
             shape["half_length"] = float(size[1])
+        if kind == "capsule":
+            half_axis = np.zeros(3)
+            mujoco.mju_rotVecQuat(half_axis, np.array([0.0, 0.0, size[1]]), model.geom_quat[g])
+            start = model.geom_pos[g] - half_axis
+            shape["start"] = (float(start[0]), float(start[1]), float(start[2]))
         shapes.append(shape)
     return shapes
 

@@ -449,6 +449,37 @@ def test_blueprint_and_device_geometry(tmp_path: Path) -> None:
     assert abs(q[-1, 0]) > 0, "the roller turned about x"
 
 
+def test_a_mujoco_capsule_is_drawn_between_the_ends_mujoco_gives_it(tmp_path: Path) -> None:
+    """MuJoCo centres a capsule on its pos; the recorded capsule must span the same segment."""
+    import mujoco
+    from rerun.chunk import RrdReader
+    from scipy.spatial.transform import Rotation
+
+    from sim import Plant, PlantParams
+    from sim.viz import geom_shapes
+
+    model = Plant(PlantParams.for_variant("backlash")).model
+    g = next(i for i in range(model.ngeom) if model.geom_type[i] == mujoco.mjtGeom.mjGEOM_CAPSULE)
+    axis = np.zeros(9)
+    mujoco.mju_quat2Mat(axis, model.geom_quat[g])
+    half = model.geom_size[g][1] * axis.reshape(3, 3)[:, 2]
+    expected = sorted([tuple(model.geom_pos[g] - half), tuple(model.geom_pos[g] + half)])
+    path = tmp_path / "capsule.rrd"
+    with Telemetry(TelemetryConfig(record_path=str(path)), "slave") as tel:
+        assert tel.log_shapes(geom_shapes(model)) == 4
+    reader = RrdReader(str(path))
+    chunks = [c for c in reader.stream(store=reader.recordings()[0])
+              if c.is_static and c.entity_path == "/world/tip/geom0"]
+    rb = chunks[0].to_record_batch()
+    start = np.array(rb.column("Capsules3D:translations").to_pylist()[0][0])
+    quat = rb.column("Capsules3D:quaternions").to_pylist()[0][0]
+    length = rb.column("Capsules3D:lengths").to_pylist()[0][0]
+    end = start + Rotation.from_quat(quat).apply([0.0, 0.0, length])
+    drawn = sorted([tuple(start), tuple(end)])
+    np.testing.assert_allclose(drawn, expected, atol=1e-6)
+    assert np.linalg.norm(np.subtract(*expected)) > 0.01, "a capsule of real length"
+
+
 # -- overhead (printed, never asserted) ----------------------------------------------------
 def test_overhead_per_tick_is_printed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     n, dt = 20000, 1e-3

@@ -386,7 +386,7 @@ class Telemetry:
     def log_shapes(self, shapes: Iterable[Mapping[str, Any]], root: str = WORLD) -> int:
         """Log static device geometry under ``root``: generic shapes, each a mapping with its
         ``entity`` (relative to ``root``) and the ``kind``, pose and sizes
-        :mod:`net.telemetry.view` describes (as ``sim.viz.geom_shapes`` makes them from a
+        :mod:`net.telemetry.view` describes (``sim.viz.geom_shapes`` makes them from a
         MuJoCo model); a shape under a body entity moves with that body's :meth:`transform`.
         Returns the number of shapes logged.
 

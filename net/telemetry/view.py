@@ -8,17 +8,15 @@ metres, in the frame of the entity it is logged under:
 
 * ``box``: ``pos`` its centre, ``half_size`` (x, y, z);
 * ``cylinder``: ``pos`` its centre, ``radius``, ``half_length`` along its local z;
-* ``capsule``: ``pos`` its centre, ``radius``, ``half_length`` along its local z (MuJoCo's
-  convention);
+* ``capsule``: ``start`` the centre of its first end cap, from which its axis runs
+  ``2 * half_length`` along its local +z; ``radius``;
 * ``sphere``: ``pos`` its centre, ``radius``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
-
-import numpy as np
 
 from net.telemetry.entities import (
     EVENTS,
@@ -83,13 +81,6 @@ def send_blueprint(target: rr.RecordingStream | Telemetry, *, collapse_panels: b
                            make_default=True)
 
 
-def _rotate(q_xyzw: Sequence[float], v: Sequence[float]) -> np.ndarray:
-    x, y, z, w = (float(c) for c in q_xyzw)
-    u = np.array([x, y, z])
-    v = np.asarray(v, dtype=np.float64)
-    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
-
-
 def shape_archetype(rr: Any, s: Mapping[str, Any]) -> Any:
     """The rerun archetype of one generic shape (see the module docstring), or ``None`` for a
     kind not drawn."""
@@ -104,10 +95,8 @@ def shape_archetype(rr: Any, s: Mapping[str, Any]) -> Any:
         return rr.Cylinders3D(lengths=[2.0 * s["half_length"]], radii=[s["radius"]], centers=pos,
                               quaternions=[quat], colors=color, fill_mode="solid")
     if kind == "capsule":
-        # rerun's capsule starts at its translation and runs along +z; MuJoCo's is centred.
-        start = np.asarray(pos[0], dtype=np.float64) - _rotate(quat, (0.0, 0.0, s["half_length"]))
         return rr.Capsules3D(lengths=[2.0 * s["half_length"]], radii=[s["radius"]],
-                             translations=[tuple(start)], quaternions=[quat], colors=color,
+                             translations=[tuple(s["start"])], quaternions=[quat], colors=color,
                              fill_mode="solid")
     if kind == "sphere":
         return rr.Ellipsoids3D(half_sizes=[(s["radius"],) * 3], centers=pos, colors=color,
