@@ -56,7 +56,7 @@ def _drl_config(args: argparse.Namespace):
 
 
 def _sb3_env(args: argparse.Namespace, *, discrete: bool, base_gains: str):
-    from tuner.env import PidTuningEnv
+    from cathlab.env import PidTuningEnv
 
     cfg = _drl_config(args)
     return PidTuningEnv(discrete=discrete, episode_steps=args.steps, zero_first=cfg.zero_first,
@@ -70,7 +70,8 @@ def run_job(job: tuple[str, int, dict]) -> dict[str, Any]:
     import torch
 
     torch.set_num_threads(1)
-    from tuner.drl.train import FunctionChooser, evaluate, rollout_final_errors, train
+    from cathlab.training import evaluate, train
+    from tuner.drl.train import FunctionChooser, rollout_final_errors
 
     budgets = sorted(args.budgets)
     out: dict[str, Any] = {"algo": algo, "seed": seed, "errors": {}, "steps_at": {}}
@@ -134,7 +135,7 @@ def run_job(job: tuple[str, int, dict]) -> dict[str, Any]:
 
 def base_gains_error(args: argparse.Namespace) -> list[float]:
     """The paper's base gains (clipped into the bounds), never tuned, per seed."""
-    from tuner.drl.train import evaluate
+    from cathlab.training import evaluate
 
     return [evaluate(None, _env_kwargs(args), seed=EVAL_SEED0 + s, episodes=args.eval_episodes,
                      config=_drl_config(args)).mean_mm for s in range(args.seeds)]
@@ -144,9 +145,9 @@ def timing(args: argparse.Namespace, n: int) -> tuple[float, float]:
     """(wall time of n raw env steps with random actions, of an n-step training run of ours)."""
     import torch
 
+    from cathlab.training import make_env, train
     from tuner.drl.agent import DqnAgent
     from tuner.drl.spec import EnvSpec
-    from tuner.drl.train import make_env, train
 
     cfg = _drl_config(args)
     env = make_env(cfg, _env_kwargs(args))

@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from cathlab.scenario import Scenario, ScenarioError, describe_fields, load_scenario
@@ -61,7 +62,7 @@ def resolve_scenario(name: str) -> Path:
 def _load(args: argparse.Namespace) -> Scenario:
     scenario = load_scenario(resolve_scenario(args.scenario), overrides=args.set or None)
     if getattr(args, "tuner", None) and getattr(args, "tuner_override", True):
-        scenario = scenario.with_overrides([f'tuner.name="{args.tuner}"'])
+        scenario = scenario.edit(tuner=replace(scenario.tuner, name=args.tuner))
     return scenario
 
 
@@ -103,11 +104,13 @@ def _tuner_for(args: argparse.Namespace, scenario: Scenario):
 
 def cmd_run(args: argparse.Namespace) -> int:
     from cathlab.lockstep import run_lockstep
+    from cathlab.options import from_args
     from cathlab.processes import open_telemetry
 
     scenario = _load(args)
     tuner = _tuner_for(args, scenario)
-    with open_telemetry(args, "lockstep", per_role_file=False, send_blueprint=True) as tel:
+    _, rec = from_args(args)
+    with open_telemetry(rec, "lockstep", per_role_file=False, send_blueprint=True) as tel:
         result = run_lockstep(scenario, tuner=tuner, seed=args.seed, telemetry=tel)
     summary = result.summary()
     if args.json:
@@ -129,7 +132,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     import tempfile
 
     from cathlab.demo import run_demo
-    from cathlab.processes import check_duration
+    from cathlab.options import check_duration
 
     check_duration(args.duration)
     scenario = _load(args)  # validate before starting anything
@@ -181,9 +184,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     import time as _time
 
+    from cathlab.training import evaluate, from_scenario, train
     from tuner.drl import DrlConfig
     from tuner.drl.policy import save_policy
-    from tuner.drl.train import evaluate, from_scenario, save_curves, train
+    from tuner.drl.train import save_curves
 
     scenario = _load(args)
     config, env_kwargs = from_scenario(scenario, DrlConfig())
@@ -271,40 +275,53 @@ def cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
-def _process_scenario(args: argparse.Namespace, role: str) -> Scenario:
-    from cathlab.processes import check_duration, with_impairments
+def _process(args: argparse.Namespace, role: str):
+    """Scenario and typed options of a node process, everything checked before it starts."""
+    from cathlab.options import check_duration, from_args
 
     check_duration(args.duration)
-    return with_impairments(_load(args), args, role)
+    scenario = _load(args)
+    net, rec = from_args(args)
+    net.apply(scenario, role)  # the impairment flags on this scenario: checked now, once
+    return scenario, net, rec
 
 
 def cmd_slave(args: argparse.Namespace) -> int:
     from cathlab.processes import run_slave
 
-    return run_slave(_process_scenario(args, "slave"), args)
+    scenario, net, rec = _process(args, "slave")
+    return run_slave(scenario, net, rec, duration=args.duration, warmup=args.warmup,
+                     rt_priority=args.rt_priority)
 
 
 def cmd_master(args: argparse.Namespace) -> int:
     from cathlab.processes import run_master
 
-    return run_master(_process_scenario(args, "master"), args)
+    scenario, net, rec = _process(args, "master")
+    return run_master(scenario, net, rec, duration=args.duration,
+                      keyboard=args.input == "keyboard", step_mm=args.step_mm,
+                      step_deg=args.step_deg, wait_slave=args.wait_slave)
 
 
 def cmd_tuner(args: argparse.Namespace) -> int:
     from cathlab.processes import run_tuner
 
-    return run_tuner(_process_scenario(args, "tuner"), args)
+    scenario, net, rec = _process(args, "tuner")
+    return run_tuner(scenario, net, rec, duration=args.duration, tuner=args.tuner,
+                     policy=args.policy, online=args.online, checkpoint=args.checkpoint,
+                     gains=args.gains, wait_slave=args.wait_slave)
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from cathlab.processes import check_duration, run_router
+    from cathlab.options import check_duration
+    from cathlab.processes import run_router
 
     check_duration(args.duration)
     if getattr(args, "secure", None):
         from cathlab.certs import run_secure_router
 
         return run_secure_router(args)
-    return run_router(args)
+    return run_router(tuple(args.listen or ()), args.duration)
 
 
 def cmd_certs(args: argparse.Namespace) -> int:
@@ -405,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scenarios", help="list the shipped scenarios")
     s.set_defaults(func=cmd_scenarios)
 
-    from cathlab.processes import add_network_args, add_telemetry_args
+    from cathlab.options import add_network_args, add_telemetry_args
     from cathlab.realtime import DEFAULT_RT_PRIORITY
 
     for role, helptext, func in (

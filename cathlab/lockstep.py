@@ -1,15 +1,17 @@
-"""The lockstep runner: master, slave and tuner nodes in one process on a virtual clock.
+"""The lockstep runner: a run's nodes in one process on a virtual clock.
 
-The same node objects as the real-time processes, talking over a :class:`net.LocalBus`, with
-the scenario's network impairments applied by per-direction :class:`net.Channel` models on the
-virtual clock. As fast as the CPU allows and deterministic for a seed: the same scenario and
-seed give bit-identical trajectories.
+:class:`Lockstep` steps :class:`net.node.Node` objects - the same ones the real-time processes
+run - over a :class:`net.LocalBus`, at virtual time ``t = k * dt``: every node at the ticks that
+are multiples of its period (the slave and device every tick, the tuner every 5 ms, the master
+every publishing period), in the stack's order (device, master, tuner, slave). As fast as the
+CPU allows and deterministic for a seed: the same scenario and seed give bit-identical
+trajectories.
 
-Each control tick at virtual time t = k dt: the master steps (publishes a setpoint when due),
-the tuner steps (tunes at the end of each period), then the slave steps (drains its inboxes,
-ticks the control core, publishes state when due). The recorded error is the operator's:
-the setpoint the master wants at t minus the true carriage position after the tick, so network
-delay counts against the loop, as it would for a person watching.
+:func:`run_lockstep` runs a scenario's stack (:func:`cathlab.stack.build_stack`) to the end and
+returns its metrics, taken by the stack's probe from the slave's State stream exactly as the
+master process takes them (the operator's error: the setpoint the master wants at a state's
+sample time minus the true carriage position then), plus the per-tick trace (setpoint, carriage,
+tip, motor force, gains) for plots and tests.
 
 Example:
     >>> from cathlab.scenario import load_scenario_text
@@ -21,24 +23,91 @@ Example:
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from cathlab.scenario import DIRECTIONS, Scenario
-from master import RunMetrics, run_metrics
-from master.node import MasterNode
-from net import Channel, Keys, LocalBus
+from cathlab.scenario import Scenario
+from cathlab.stack import Stack, build_stack, settle_ticks, ticks_for
+from master import RunMetrics
+from net.node import Node
 from net.telemetry import Telemetry
-from slave import SlaveCore
-from slave.node import SlaveNode
 from tuner import Tuner
-from tuner.node import TunerNode
+
+
+class Lockstep:
+    """Steps nodes on a virtual clock of period ``dt`` (see the module docstring).
+
+    Example:
+        >>> class Counter:
+        ...     role, n = "tuner", 0
+        ...     def __init__(self, period): self.period = period
+        ...     def step(self, now): self.n += 1
+        ...     def summary(self): return {}
+        >>> fast, slow = Counter(0.001), Counter(0.005)
+        >>> r = Lockstep([fast, slow], dt=0.001)
+        >>> r.run(20); fast.n, slow.n, round(r.now, 3)
+        (20, 4, 0.02)
+    """
+
+    def __init__(self, nodes: Sequence[Node], dt: float) -> None:
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt = {dt!r}: expected a finite control period > 0 s")
+        self.dt = dt
+        self.nodes = list(nodes)
+        # a period that is not a whole number of ticks is stepped more often (the contract
+        # allows it: a node schedules its own work on absolute times)
+        strides = [max(1, int(math.floor(n.period / dt + 1e-6))) for n in self.nodes]
+        # the schedule repeats every lcm(strides) ticks: one list of due steps per phase
+        cycle = math.lcm(*strides) if strides else 1
+        if cycle > 100_000:  # unrelated periods: check every node every tick instead
+            self._phases = None
+            self._schedule = [(n.step, s) for n, s in zip(self.nodes, strides, strict=True)]
+        else:
+            self._phases = [[n.step for n, s in zip(self.nodes, strides, strict=True) if k % s == 0]
+                            for k in range(cycle)]
+        self.ticks = 0
+
+    @property
+    def now(self) -> float:
+        """The virtual time of the next tick [s]."""
+        return self.ticks * self.dt
+
+    def run(self, n: int, after_tick: Callable[[int], None] | None = None) -> None:
+        """Run ``n`` ticks; ``after_tick(k)`` (if given) is called after every node of tick k."""
+        dt, k0 = self.dt, self.ticks
+        phases = self._phases
+        if phases is None:
+            sched = self._schedule
+            for k in range(k0, k0 + n):
+                now = k * dt
+                for step, stride in sched:
+                    if k % stride == 0:
+                        step(now)
+                if after_tick is not None:
+                    after_tick(k)
+        else:
+            cycle = len(phases)
+            for k in range(k0, k0 + n):
+                now = k * dt
+                for step in phases[k % cycle]:
+                    step(now)
+                if after_tick is not None:
+                    after_tick(k)
+        self.ticks = k0 + n
+
+    def run_until(self, t: float, after_tick: Callable[[int], None] | None = None) -> None:
+        """Run every tick that starts before ``t`` (within half a tick)."""
+        n = int(round(t / self.dt)) - self.ticks
+        if n > 0:
+            self.run(n, after_tick)
 
 
 @dataclass
 class RunResult:
-    """A finished run: per-tick trajectory (SI) and its metrics (mm)."""
+    """A finished run: per-tick trajectory (SI), its metrics (mm) and link figures."""
 
     scenario: Scenario
     tuner: str
@@ -70,93 +139,80 @@ class RunResult:
             axis: dict(zip(("kp", "ki", "kd"), g.as_tuple(), strict=True))
             for axis, g in (self.gains_log[-1][1].items() if self.gains_log else [])
         }
+        out["topology"] = self.scenario.network.topology
         out["link"] = self.link
         return out
 
 
-def channels(scenario: Scenario, seed: int) -> dict[str, Channel | None]:
-    """One seeded channel per direction (``None`` where the direction is unimpaired)."""
-    out: dict[str, Channel | None] = {}
-    for i, d in enumerate(DIRECTIONS):
-        imp = scenario.network.impairments(d)
-        out[d] = None if imp.is_none else Channel(imp, seed=seed * 4 + i + 1)
-    return out
+class Trace:
+    """The per-tick record of a run (setpoint the master sent, carriage, tip, axial force) and
+    every gain change, read from the stack's objects after each tick."""
+
+    def __init__(self, stack: Stack, n: int) -> None:
+        dt = stack.dt
+        self.t = (np.arange(n) + 1) * dt
+        self.setpoint = np.empty(n)
+        self.carriage = np.empty(n)
+        self.force = np.empty(n)
+        plant = stack.plant
+        self.tip = np.empty(n) if plant.tip_position() is not None else None
+        self.gains_log: list = []
+        self._master, self._plant, self._core = stack.master, plant, stack.slave.core
+        self._pid = self._core.pid_axial
+        self._changes = -1
+
+    def __call__(self, k: int) -> None:
+        self.setpoint[k] = self._master.current[0]
+        self.carriage[k] = self._plant.carriage_position()
+        self.force[k] = self._pid.output
+        if self.tip is not None:
+            self.tip[k] = self._plant.tip_position()
+        c = self._pid.gain_changes
+        if c != self._changes:
+            self._changes = c
+            self.gains_log.append((float(self.t[k]), self._core.gains()))
 
 
 def run_lockstep(scenario: Scenario, *, tuner: Tuner | None = None, seed: int | None = None,
-                 telemetry: Telemetry | None = None) -> RunResult:
+                 telemetry: Telemetry | None = None, trace: bool = True) -> RunResult:
     """Run ``scenario`` to the end on a virtual clock and return trajectory and metrics.
 
     With ``telemetry`` every node logs to it on the virtual ``sim_time`` (the caller closes it).
+    ``trace=False`` skips the per-tick record (the arrays are then empty): the metrics, which
+    come from the probe, are the same.
     """
     seed = scenario.seed if seed is None else seed
-    source = scenario.source(seed)
-    ctl = scenario.controller
-    dt = ctl.dt
-    n = int(round(scenario.duration(source) / dt))
-    if n < 1:
-        raise ValueError(f"duration {scenario.duration(source)!r} s is shorter than one tick")
     if tuner is None:
         from cathlab.tuners import build_tuner
 
         tuner = build_tuner(scenario.tuner.name, scenario)
-    ch = channels(scenario, seed)
-    keys = Keys(scenario.network.domain)
-    bus = LocalBus()
-    core = SlaveCore.build(scenario.plant, ctl, seed=seed)
-    if scenario.network.topology == "master":
-        # The PID runs where the operator is: the master<->slave links sit inside the loop and
-        # the setpoints (local to the PID) cross no network.
-        core.set_loop_channels(feedback=ch["slave_to_master"], command=ch["master_to_slave"])
-        ch["master_to_slave"] = ch["slave_to_master"] = None
-    slave = SlaveNode(core, bus, keys, state_hz=scenario.network.state_hz, safety=scenario.safety,
-                      setpoint_channel=ch["master_to_slave"], gains_channel=ch["tuner_to_slave"],
-                      telemetry=telemetry)
-    tuner_node = TunerNode(tuner, bus, keys, initial={"axial": ctl.axial, "rotation": ctl.rotation},
-                           period_s=scenario.tuner.period_s, state_channel=ch["slave_to_tuner"],
-                           seed=seed, telemetry=telemetry)
-    master = MasterNode(source, bus, keys, publish_hz=scenario.master.publish_hz,
-                        state_channel=ch["slave_to_master"], telemetry=telemetry)
+    stack = build_stack(scenario, tuner=tuner, seed=seed, telemetry=telemetry)
+    n = ticks_for(scenario.duration(stack.source), stack.dt)
+    runner = Lockstep(stack.nodes, stack.dt)
+    rec = Trace(stack, n if trace else 0)
+    runner.run(n, rec if trace else None)
+    runner.run(settle_ticks(scenario))  # the last samples in flight reach the probe
+    stack.bus.close()
+    return result_of(stack, rec, tuner, duration=n * stack.dt)
 
-    t = (np.arange(n) + 1) * dt
-    sp = np.empty(n)
-    xs = np.empty(n)
-    fs = np.empty(n)
-    plant = core.plant
-    has_tip = plant.tip_position() is not None
-    tips = np.empty(n) if has_tip else None
-    carriage = plant.carriage_position
-    tip_pos = plant.tip_position
-    pid = core.pid_axial
-    gains_log = []
-    last_gains = None
-    m_step, t_step, s_step = master.step, tuner_node.step, slave.step
-    for k in range(n):
-        now = k * dt
-        m_step(now)
-        t_step(now)
-        s_step(now)
-        sp[k] = master.current[0]
-        xs[k] = carriage()
-        fs[k] = pid._u
-        if tips is not None:
-            tips[k] = tip_pos()
-        g = pid._g
-        if g is not last_gains:
-            last_gains = g
-            gains_log.append((float(t[k]), {a: core.pid(a).gains for a in ("axial", "rotation")}))
-    bus.close()
-    windows = source.windows()
-    metrics = run_metrics(t, sp, xs, windows)
-    tip_metrics = run_metrics(t, sp, tips, windows) if tips is not None else None
+
+def result_of(stack: Stack, rec: Trace, tuner: Tuner, *, duration: float) -> RunResult:
+    """The :class:`RunResult` of a finished stack: probe metrics, trace and link figures."""
+    probe, source = stack.probe, stack.source
+    metrics = probe.metrics(source, duration=duration)
+    tip_metrics = (probe.metrics(source, duration=duration, tip=True)
+                   if stack.plant.tip_position() is not None else None)
+    slave = stack.slave
     lat = np.array(slave.latencies) if slave.latencies else np.zeros(1)
     link = {
         **slave.stats,
         "setpoint_latency_ms_p50": float(np.percentile(lat, 50) * 1e3),
         "setpoint_latency_ms_p99": float(np.percentile(lat, 99) * 1e3),
-        "setpoints_sent": master._seq,
-        "gains_sent": tuner_node.published,
+        "setpoints_sent": stack.master.sent,
+        "gains_sent": stack.tuner.published,
+        "states_measured": probe.n,
     }
-    return RunResult(scenario=scenario, tuner=getattr(tuner, "name", type(tuner).__name__),
-                     seed=seed, t=t, setpoint=sp, carriage=xs, tip=tips, force=fs,
-                     metrics=metrics, tip_metrics=tip_metrics, gains_log=gains_log, link=link)
+    return RunResult(scenario=stack.scenario, tuner=getattr(tuner, "name", type(tuner).__name__),
+                     seed=stack.seed, t=rec.t, setpoint=rec.setpoint, carriage=rec.carriage,
+                     tip=rec.tip, force=rec.force, metrics=metrics, tip_metrics=tip_metrics,
+                     gains_log=rec.gains_log, link=link)

@@ -1,4 +1,7 @@
-"""Real-time pacing for node processes: absolute deadlines on the monotonic clock.
+"""The realtime runner and its pacing: node processes on the monotonic clock.
+
+:func:`run_nodes` is the one loop every node process (``cathlab slave | master | tuner``) runs:
+it steps :class:`net.node.Node` objects on absolute deadlines until a signal or the duration.
 
 ``Pacer`` never sleeps "one period" in a loop (drift accumulates): tick k is due at
 ``t0 + k * period`` and the pacer sleeps until then. It records how late each wake-up was and
@@ -24,11 +27,15 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import math
 import os
 import signal
 import time
+from collections.abc import Callable, Sequence
 
 import numpy as np
+
+from net.node import Node
 
 log = logging.getLogger("cathlab.realtime")
 
@@ -157,3 +164,55 @@ class Pacer:
             "lateness_us_p99": float(np.percentile(lat, 99) * 1e6),
             "lateness_us_max": float(lat.max() * 1e6),
         }
+
+
+def run_nodes(nodes: Sequence[Node], period: float, stop: StopFlag, *,
+              duration: float | None = None, warmup: float = 0.0, rt_priority: int = 0,
+              on_tick: Callable[[float], bool | None] | None = None,
+              pacer: Pacer | None = None) -> dict:
+    """The realtime runner: step ``nodes`` on the monotonic clock until ``stop`` is set or
+    ``duration`` has passed, and return the pacing figures.
+
+    Every tick of ``period`` (absolute deadlines, :class:`Pacer`) each node whose own period is
+    due is stepped with the wake-up time as ``now``, in the order given; ``on_tick(now)``
+    (optional) runs after them and ends the run by returning ``False``. The loop's thread is put
+    under ``SCHED_FIFO`` at ``rt_priority`` when permitted (0: normal scheduling; see
+    :func:`configure_realtime`) - call this after the transport's and telemetry's threads
+    exist, so only the loop is promoted. Deadline figures count from ``warmup`` s on. A
+    ``pacer`` made beforehand (its ``t0`` is then the run's start, e.g. a source's time zero)
+    is used instead of a new one.
+
+    Example:
+        >>> class Count:
+        ...     role, period, n = "tuner", 0.002, 0
+        ...     def step(self, now): self.n += 1
+        ...     def summary(self): return {}
+        >>> c = Count()
+        >>> stats = run_nodes([c], 0.001, StopFlag(install=False), duration=0.02)
+        >>> 8 <= c.n <= 11, stats["scheduling"]
+        (True, 'SCHED_OTHER (not requested)')
+    """
+    scheduling = configure_realtime(rt_priority)
+    if pacer is None:
+        pacer = Pacer(period)
+    elif abs(pacer.period - period) > 1e-12:
+        raise ValueError(f"pacer period {pacer.period!r} differs from period {period!r}")
+    sched = [(n.step, max(1, int(math.floor(n.period / period + 1e-6)))) for n in nodes]
+    end = None if duration is None else pacer.t0 + duration
+    warm_until = pacer.t0 + warmup if warmup > 0 else None
+    while not stop:
+        now = pacer.wait()
+        if end is not None and now >= end:
+            break
+        if warm_until is not None and now >= warm_until:
+            pacer.reset_stats()  # deadline figures count from the end of the warm-up
+            warm_until = None
+        k = pacer.ticks
+        for step, stride in sched:
+            if stride == 1 or k % stride == 0:
+                step(now)
+        if on_tick is not None and on_tick(now) is False:
+            pacer.done()
+            break
+        pacer.done()
+    return {**pacer.stats(), "scheduling": scheduling, "signal": stop.signal}

@@ -17,11 +17,11 @@ import copy
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from master.setpoints import SetpointError, SetpointSource, make_source
+from master.setpoints import SetpointError, SetpointSource, make_source, setpoint_keys
 from net import Impairments
 from sim import AxisParams, BacklashParams, PlantParams, SensorParams
 from sim.params import VARIANTS, FlexibleParams
@@ -93,8 +93,8 @@ class _Table:
             )
 
 
-def _dataclass_from(cls: type, table: _Table, base: Any) -> Any:
-    """Read every ``spec`` field of a params dataclass from ``table`` (defaults from ``base``)."""
+def _spec_values(cls: type, table: _Table, base: Any) -> dict[str, Any]:
+    """Every ``spec`` field of ``cls`` read from ``table`` (defaults from ``base``)."""
     values = {}
     for f in fields(cls):
         rng = f.metadata.get("range")
@@ -102,7 +102,14 @@ def _dataclass_from(cls: type, table: _Table, base: Any) -> Any:
             continue
         lo, hi = rng
         values[f.name] = table.num(f.name, getattr(base, f.name), lo, hi, f.metadata["unit"],
-                                   lo_open=f.metadata.get("lo_open", False))
+                                   lo_open=f.metadata.get("lo_open", False),
+                                   integer=f.metadata.get("integer", False))
+    return values
+
+
+def _dataclass_from(cls: type, table: _Table, base: Any) -> Any:
+    """Read every ``spec`` field of a params dataclass from ``table`` (defaults from ``base``)."""
+    values = _spec_values(cls, table, base)
     table.done()
     return cls(**values)
 
@@ -152,16 +159,13 @@ def _bounds(t: _Table, lo: float, hi: float) -> GainBounds:
 
 
 def _controller(t: _Table) -> ControllerConfig:
-    rate = t.num("rate_hz", 1000.0, 1.0, 20000.0, "Hz")
-    bounds = _bounds(t, 0.01, 10.0)
-    d_scale = t.num("d_scale", 0.1, 0.0, 10.0)
-    tau = t.num("d_filter_tau", 5e-3, 0.0, 1.0, "s")
-    delay = t.num("control_delay_ticks", 1, 0, 1, integer=True)
+    base = ControllerConfig()
+    values = _spec_values(ControllerConfig, t, base)
+    bounds = _bounds(t, base.gain_bounds.lo, base.gain_bounds.hi)
     axial = _gains(t.sub("axial"), BASE_GAINS, bounds)
     rotation = _gains(t.sub("rotation"), BASE_GAINS, bounds)
     t.done()
-    return ControllerConfig(rate_hz=rate, axial=axial, rotation=rotation, gain_bounds=bounds,
-                            d_scale=d_scale, d_filter_tau=tau, control_delay_ticks=int(delay))
+    return ControllerConfig(axial=axial, rotation=rotation, gain_bounds=bounds, **values)
 
 
 @dataclass(frozen=True)
@@ -212,16 +216,7 @@ class NetworkConfig:
 
 
 def _safety(t: _Table, bounds: GainBounds) -> SafetyConfig:
-    d = SafetyConfig()
-    kw = {
-        "watchdog_s": t.num("watchdog_s", d.watchdog_s, 0.001, 3600, "s"),
-        "stop_after_s": t.num("stop_after_s", d.stop_after_s, 0, 3600, "s"),
-        "stop_ramp_s": t.num("stop_ramp_s", d.stop_ramp_s, 0, 60, "s"),
-        "position_limit_m": t.num("position_limit_m", d.position_limit_m, 1e-6, 10, "m"),
-        "velocity_limit_m_s": t.num("velocity_limit_m_s", d.velocity_limit_m_s, 1e-6, 100, "m/s"),
-        "max_gain_rate": t.num("max_gain_rate", d.max_gain_rate, 1e-6, 1e9, "/s"),
-        "tuner_timeout_s": t.num("tuner_timeout_s", d.tuner_timeout_s, 0.01, 3600, "s"),
-    }
+    kw: dict[str, Any] = _spec_values(SafetyConfig, t, SafetyConfig())
     if t.has("safe_gains"):
         kw["safe_gains"] = _gains(t.sub("safe_gains"), BASE_GAINS, bounds)
     t.done()
@@ -247,7 +242,9 @@ def _network(t: _Table) -> NetworkConfig:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario. ``raw`` keeps the TOML data so overrides can be re-validated."""
+    """A validated scenario (immutable). Edit it with :meth:`edit` (typed, re-validated) or
+    :meth:`with_overrides` (``key=value`` strings, for the command line); :meth:`to_data` is
+    its TOML form."""
 
     name: str
     description: str
@@ -260,7 +257,6 @@ class Scenario:
     network: NetworkConfig
     safety: SafetyConfig
     setpoints: dict
-    raw: dict = field(repr=False, default_factory=dict)
     base_dir: Path | None = None
 
     def source(self, seed: int | None = None) -> SetpointSource:
@@ -272,8 +268,13 @@ class Scenario:
         return self.duration_s if self.duration_s is not None else (source or self.source()).duration
 
     def with_overrides(self, assignments: list[str]) -> Scenario:
-        """A new scenario with ``key=value`` overrides (TOML values) applied and re-validated."""
-        data = copy.deepcopy(self.raw)
+        """A new scenario with ``key=value`` overrides (TOML values) applied and re-validated.
+
+        Overrides apply to :meth:`to_data`: values left at their defaults follow a changed
+        ``plant.variant``; setting ``setpoints.kind`` to another kind drops the keys the old
+        kind alone used.
+        """
+        data = self.to_data()
         for a in assignments:
             key, value = parse_assignment(a)
             node = data
@@ -283,8 +284,39 @@ class Scenario:
                 if not isinstance(nxt, dict):
                     raise ScenarioError(f"--set {a}: {p!r} is a value, not a table")
                 node = nxt
+            if parts == ["setpoints", "kind"] and value != node.get("kind"):
+                for k in set(node) - setpoint_keys(value):
+                    del node[k]
             node[parts[-1]] = value
         return load_scenario_data(data, base_dir=self.base_dir)
+
+    def edit(self, **changes: Any) -> Scenario:
+        """A new scenario with whole fields replaced by typed values (``controller=``,
+        ``network=``, ``setpoints=``, ...), re-validated like a file.
+
+        Example:
+            >>> from dataclasses import replace
+            >>> s = load_scenario_text("")
+            >>> t = s.edit(controller=replace(s.controller, axial=Gains(0.5, 0.1, 0.5)))
+            >>> t.controller.axial.kd, s.controller.axial.kd
+            (0.5, 0.01)
+        """
+        return load_scenario_data(to_data(replace(self, **changes)), base_dir=self.base_dir)
+
+    def with_impairments(self, direction: str, impairments: Impairments) -> Scenario:
+        """A new scenario with one direction's impairments replaced."""
+        if direction not in DIRECTIONS:
+            raise ScenarioError(f"direction {direction!r}: expected one of {', '.join(DIRECTIONS)}")
+        return self.edit(network=replace(self.network, **{direction: impairments}))
+
+    def to_data(self, resolved: bool = False) -> dict[str, Any]:
+        """The scenario as TOML data: what differs from the defaults (``resolved=True``: every
+        key of every table). Loading it gives this scenario back."""
+        return to_data(self, resolved=resolved)
+
+    def to_toml(self, resolved: bool = False) -> str:
+        """The scenario as TOML text (:func:`to_toml` of :meth:`to_data`)."""
+        return to_toml(self.to_data(resolved=resolved))
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
@@ -327,8 +359,8 @@ def load_scenario_data(data: Mapping[str, Any], base_dir: Path | None = None) ->
     t.done()
     scenario = Scenario(name=name, description=description, seed=seed, duration_s=dur,
                         plant=plant, controller=controller, tuner=tuner, master=master,
-                        network=network, safety=safety, setpoints=dict(sp),
-                        raw=copy.deepcopy(dict(data)), base_dir=base_dir)
+                        network=network, safety=safety, setpoints=copy.deepcopy(dict(sp)),
+                        base_dir=base_dir)
     try:
         scenario.source()  # validates the setpoint table (and the file, if any)
     except SetpointError as exc:
@@ -373,3 +405,110 @@ def describe_fields(obj: Any, prefix: str) -> list[tuple[str, Any, str, str]]:
         elif "unit" in f.metadata:
             rows.append((f"{prefix}.{f.name}", v, f.metadata["unit"], f.metadata["doc"]))
     return rows
+
+
+# -- the TOML form ---------------------------------------------------------------------------
+def _spec_data(obj: Any, base: Any, resolved: bool) -> dict[str, Any]:
+    return {f.name: getattr(obj, f.name) for f in fields(obj) if "range" in f.metadata
+            and (resolved or getattr(obj, f.name) != getattr(base, f.name))}
+
+
+def _gains_data(g: Gains) -> dict[str, float]:
+    return {"kp": g.kp, "ki": g.ki, "kd": g.kd}
+
+
+def _prune(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in d.items() if v != {}}
+
+
+def to_data(s: Scenario, resolved: bool = False) -> dict[str, Any]:
+    """See :meth:`Scenario.to_data`."""
+    r = resolved
+    p = s.plant
+    base = PlantParams.for_variant(p.variant)
+    plant: dict[str, Any] = {"variant": p.variant, **_spec_data(p, base, r),
+                             "axial": _spec_data(p.axial, base.axial, r),
+                             "sensor": _spec_data(p.sensor, base.sensor, r)}
+    if p.rotation is not None:
+        plant["rotation"] = _spec_data(p.rotation, base.rotation_axis, True)
+    if p.backlash is not None and base.backlash is not None:
+        plant["backlash"] = _spec_data(p.backlash, base.backlash, r)
+    if p.flexible is not None and base.flexible is not None:
+        plant["flexible"] = _spec_data(p.flexible, base.flexible, r)
+    c, dc = s.controller, ControllerConfig()
+    ctl: dict[str, Any] = _spec_data(c, dc, r)
+    if r or c.gain_bounds != dc.gain_bounds:
+        ctl.update(gain_min=c.gain_bounds.lo, gain_max=c.gain_bounds.hi)
+    for axis in ("axial", "rotation"):
+        g = getattr(c, axis)
+        if r or g != BASE_GAINS:
+            ctl[axis] = _gains_data(g)
+    t, dt = s.tuner, TunerConfig()
+    tuner: dict[str, Any] = {}
+    if r or t.name != dt.name:
+        tuner["name"] = t.name
+    if r or t.bounds != dt.bounds:
+        tuner.update(gain_min=t.bounds.lo, gain_max=t.bounds.hi)
+    if r or t.period_s != dt.period_s:
+        tuner["period_s"] = t.period_s
+    n, dn = s.network, NetworkConfig()
+    net: dict[str, Any] = {k: getattr(n, k) for k in ("state_hz", "domain", "topology")
+                           if r or getattr(n, k) != getattr(dn, k)}
+    none = Impairments().to_mapping()
+    for d in DIRECTIONS:
+        m = n.impairments(d).to_mapping()
+        net[d] = m if r else {k: v for k, v in m.items() if v != none[k]}
+    saf = _spec_data(s.safety, SafetyConfig(), r)
+    if s.safety.safe_gains is not None:
+        saf["safe_gains"] = _gains_data(s.safety.safe_gains)
+    out: dict[str, Any] = {"name": s.name, "description": s.description, "seed": s.seed}
+    if s.duration_s is not None:
+        out["duration_s"] = s.duration_s
+    master = ({"publish_hz": s.master.publish_hz}
+              if r or s.master.publish_hz != MasterConfig().publish_hz else {})
+    out.update(plant=_prune(plant), controller=ctl, tuner=tuner, master=master,
+               network=_prune(net) if not r else net, safety=saf,
+               setpoints=copy.deepcopy(s.setpoints))
+    return out if r else _prune(out)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace('\\', '\\\\').replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        return repr(v)  # shortest round-trip form; a scenario holds only finite numbers
+    return str(v)
+
+
+def to_toml(data: Mapping[str, Any]) -> str:
+    """TOML text of scenario data (:meth:`Scenario.to_data`): plain keys first, then one
+    ``[table]`` per nested table. Loading it gives the data back.
+
+    Example:
+        >>> print(to_toml({"seed": 1, "plant": {"variant": "rigid", "axial": {"mass": 40.0}}}))
+        seed = 1
+        <BLANKLINE>
+        [plant]
+        variant = "rigid"
+        <BLANKLINE>
+        [plant.axial]
+        mass = 40.0
+        <BLANKLINE>
+    """
+    out: list[str] = []
+
+    def table(prefix: str, d: Mapping[str, Any]) -> None:
+        plain = [(k, v) for k, v in d.items() if not isinstance(v, Mapping)]
+        if prefix and (plain or not any(isinstance(v, Mapping) for v in d.values())):
+            out.extend(["", f"[{prefix}]"])
+        out.extend(f"{k} = {_toml_value(v)}" for k, v in plain)
+        for k, v in d.items():
+            if isinstance(v, Mapping):
+                table(f"{prefix}.{k}" if prefix else k, v)
+
+    table("", data)
+    return "\n".join(out).lstrip("\n") + "\n"

@@ -18,9 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from cathlab.scenario import Scenario, ScenarioError
-from net.files import atomic_write
 from slave import Gains
 from tuner import FixedTuner, Tuner, known_tuners, make_tuner
+from tuner.files import atomic_write
 
 GAINS_FORMAT = 1
 TUNED_DIR = Path("tuned")
@@ -95,10 +95,10 @@ def tune(scenario: Scenario, name: str, *, seed: int | None = None, maxiter: int
         return gains, {"ku_n_per_mm": r.ku, "pu_s": r.pu, "cycles": r.cycles_used,
                        "relay_amplitude_n": r.relay_amplitude}
     if name == "optimal":
-        from tuner.optimal import PidObjective, optimize_pid
+        from cathlab.objective import PidObjective
+        from tuner.optimal import optimize_pid
 
-        obj = PidObjective(scenario.plant, ctl, scenario.source(seed), seed=seed,
-                           publish_hz=scenario.master.publish_hz, duration_s=scenario.duration_s)
+        obj = PidObjective.from_scenario(scenario, seed=seed)
         r = optimize_pid(obj, bounds=scenario.tuner.bounds, maxiter=maxiter, popsize=popsize,
                          seed=seed, workers=workers)
         return ({"axial": r.gains, "rotation": ctl.rotation},

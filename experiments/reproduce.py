@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from net.files import atomic_write
+from tuner.files import atomic_write
 
 ROOT = Path(__file__).resolve().parents[1]
 

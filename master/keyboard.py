@@ -4,8 +4,9 @@
 by ``step_deg``, ``0`` returns both to zero and ``q`` ends the session. The terminal is put in
 cbreak mode (keys arrive one by one, no echo) and restored on exit, even on a signal.
 
-The source is polled by the master loop (``poll()`` never blocks) and records when the target
-changed, so each held target becomes an evaluation window for the metrics.
+The source is polled by the master loop (``poll()`` never blocks) and records every target with
+the time it was set, so ``value(t)`` answers for any past ``t`` (the probe measures the run
+afterwards) and each held target becomes an evaluation window for the metrics.
 
 Example:
     >>> import os
@@ -26,7 +27,7 @@ import select
 import termios
 import tty
 
-from master.setpoints import MAX_POSITION_M, MAX_ROTATION_RAD, SetpointError
+from master.setpoints import MAX_POSITION_M, MAX_ROTATION_RAD, SetpointError, SetpointSource
 
 KEYS = {
     b"\x1b[A": ("axial", +1), b"\x1bOA": ("axial", +1),
@@ -36,8 +37,9 @@ KEYS = {
 }
 
 
-class KeyboardSource:
-    """Setpoints from arrow keys on a terminal file descriptor."""
+class KeyboardSource(SetpointSource):
+    """Setpoints from arrow keys on a terminal file descriptor (a source that grows as keys
+    are pressed)."""
 
     kind = "keyboard"
 
@@ -46,17 +48,16 @@ class KeyboardSource:
         for name, v, hi in (("step_mm", step_mm, 10.0), ("step_deg", step_deg, 90.0)):
             if not (math.isfinite(v) and 0 < v <= hi):
                 raise SetpointError(f"keyboard {name} = {v!r}: expected in (0, {hi:g}]")
+        super().__init__([0.0], [0.0], [0.0], math.inf)
         self.fd = fd
         self.step = {"axial": step_mm * 1e-3, "rotation": math.radians(step_deg)}
         self.target = {"axial": 0.0, "rotation": 0.0}
         self.quit = False
         self._buf = b""
-        self._changes: list[float] = [0.0]
         self._saved = None
         if raw and os.isatty(fd):
             self._saved = termios.tcgetattr(fd)
             tty.setcbreak(fd)
-        self.duration = math.inf
 
     def restore(self) -> None:
         """Give the terminal back as it was."""
@@ -91,12 +92,12 @@ class KeyboardSource:
                     self.target = {"axial": 0.0, "rotation": 0.0}
                     changed = True
         if changed:
-            self._changes.append(t)
+            self._times.append(t)
+            self._axial.append(self.target["axial"])
+            self._rot.append(self.target["rotation"])
         return changed
 
-    def value(self, t: float) -> tuple[float, float]:
-        return self.target["axial"], self.target["rotation"]
-
     def windows(self) -> list[tuple[float, float]]:
-        ts = self._changes
+        """One window per target held until the next key (the last one is still open)."""
+        ts = self._times
         return [(a, b) for a, b in zip(ts, ts[1:], strict=False) if b > a]

@@ -20,6 +20,8 @@ from __future__ import annotations
 import logging
 import math
 
+import numpy as np
+
 from master.setpoints import SetpointSource
 from net import Bus, Channel, Decoder, Keys, Setpoint, State
 from net import telemetry as tm
@@ -29,11 +31,14 @@ log = logging.getLogger("cathlab.master")
 
 
 class MasterNode:
-    """Operator side. ``t0`` is the clock reading that counts as the source's time zero."""
+    """Operator side (role ``master``). ``t0`` is the clock reading that counts as the source's
+    time zero; the node is stepped every publishing period."""
+
+    role = "master"
 
     def __init__(self, source: SetpointSource, bus: Bus, keys: Keys, *, sender: str = "master",
                  publish_hz: float = 100.0, t0: float = 0.0,
-                 state_channel: Channel | None = None, record_states: bool = False,
+                 state_channel: Channel | None = None,
                  telemetry: Telemetry | None = None, time_origin: float = 0.0) -> None:
         if not (math.isfinite(publish_hz) and 0 < publish_hz <= 10000):
             raise ValueError(f"publish_hz = {publish_hz!r}: expected in (0, 10000] Hz")
@@ -47,8 +52,6 @@ class MasterNode:
         self._seq = 0
         self._state_inbox = bus.subscribe(keys.state, state_channel)
         self.last_state: State | None = None
-        #: (slave send time, x, tip_x) of every state received, when ``record_states``.
-        self.state_log: list[tuple[float, float, float | None]] | None = [] if record_states else None
         self.state_latencies: list[float] = []
         self._decode = Decoder(State, log)
         self.current = source.value(0.0)
@@ -70,13 +73,22 @@ class MasterNode:
             self._seq += 1
             x, th = self.current
             self.bus.publish(self.keys.setpoint,
-                             Setpoint(x=x, theta=th, seq=self._seq, sender=self.sender,
-                                      t=now).encode())
+                             Setpoint.make(x=x, theta=th, seq=self._seq, sender=self.sender,
+                                           t=now).encode())
             if self.telemetry is not None:
                 self.telemetry.scalar(tm.MASTER_SETPOINT, now - self.time_origin, x * 1e3)
                 self.telemetry.maybe_flush(now)
-        for st in self._decode(self._state_inbox.drain(now)):
+        for st in self._decode(self._state_inbox.drain(now, 0.5 * self.period)):
             self.last_state = st
             self.state_latencies.append(now - st.t)
-            if self.state_log is not None:
-                self.state_log.append((st.t, st.x, st.tip_x))
+
+    @property
+    def sent(self) -> int:
+        """Setpoints published so far."""
+        return self._seq
+
+    def summary(self) -> dict:
+        lat = np.array(self.state_latencies) if self.state_latencies else np.zeros(1)
+        return {"setpoints_sent": self._seq, "states_received": len(self.state_latencies),
+                "rejects": self.rejects,
+                "state_latency_ms_p50": float(np.percentile(lat, 50) * 1e3)}

@@ -89,6 +89,12 @@ class SetpointSource:
             i = 0
         return self._axial[i], self._rot[i]
 
+    def axial_at(self, t: np.ndarray) -> np.ndarray:
+        """The axial value (m) at each time of ``t`` (vectorised :meth:`value`)."""
+        i = np.searchsorted(np.asarray(self._times), np.asarray(t, dtype=float) + 1e-12,
+                            side="right") - 1
+        return np.asarray(self._axial)[np.clip(i, 0, None)]
+
     def windows(self) -> list[tuple[float, float]]:
         """Evaluation windows ``(t_start, t_end)``: by default one per held value."""
         if self._windows is not None:
@@ -143,6 +149,16 @@ _ALLOWED = {
 }
 
 KINDS = tuple(_ALLOWED)
+
+
+def setpoint_keys(kind: str) -> set[str]:
+    """The keys a ``[setpoints]`` table of ``kind`` may have (empty for an unknown kind).
+
+    Example:
+        >>> sorted(setpoint_keys("file"))
+        ['kind', 'path', 'window_s']
+    """
+    return set(_ALLOWED.get(kind, ()))
 
 
 def make_source(cfg: Mapping[str, Any], *, seed: int = 0, base_dir: Path | None = None,

@@ -1,6 +1,8 @@
 """Everything that crosses a process boundary in cathlab.
 
-- :mod:`net.protocol`: the versioned, validated msgpack wire messages.
+- :mod:`net.protocol`: the versioned, validated msgpack wire messages (:mod:`net.wire`,
+  :mod:`net.messages`, :mod:`net.loop`).
+- :mod:`net.node`: the node contract the runners step.
 - :mod:`net.keys`: the Zenoh key expressions of a deployment domain.
 - :mod:`net.channel`: the receiver-side network impairment model (delay, jitter, loss, ...).
 - :mod:`net.bus`: the ``Bus`` interface, ``LocalBus`` (in-process) and ``ZenohBus``.
@@ -31,15 +33,18 @@ from net.bus import (
 )
 from net.channel import Channel, Impairments
 from net.keys import Keys, check_key_expr, key_matches
+from net.node import Node
 from net.protocol import (
     COMMANDS,
     MODES,
     PROTOCOL_VERSION,
     ROLES,
+    Actuation,
     AxisGains,
     Command,
     Decoder,
     Gains,
+    Measurement,
     Message,
     ProtocolError,
     Setpoint,
@@ -49,6 +54,9 @@ from net.protocol import (
 )
 
 __all__ = [
+    "Actuation",
+    "Measurement",
+    "Node",
     "COMMANDS",
     "MODES",
     "PROTOCOL_VERSION",

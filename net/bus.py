@@ -102,16 +102,23 @@ class Inbox:
         self._queue: deque[tuple[bytes, float | None]] = deque()
         self._on_close = on_close
         self._event = threading.Event()
+        # Only a consumer that blocks in wait() needs the event: until one does, push and
+        # drain skip it (its lock costs more than the rest of an in-process delivery).
+        self._waited = False
         self.closed = False
 
     def push(self, payload: bytes, arrival: float | None = None) -> None:
         """Enqueue one received payload (transport side; thread-safe, O(1)); ``arrival`` is the
         receiver-clock time it came in, if the transport knows it."""
         self._queue.append((payload, arrival))
-        self._event.set()
+        if self._waited:
+            self._event.set()
 
     def wait(self, timeout: float | None = None) -> bool:
         """Block until a payload was pushed since the last drain (or ``timeout`` s passed)."""
+        self._waited = True  # before looking: a push from now on sets the event
+        if self._queue:
+            return True
         return self._event.wait(timeout)
 
     def drain(self, now: float, horizon: float = 0.0) -> list[bytes]:
@@ -129,10 +136,10 @@ class Inbox:
         if not horizon >= 0.0:
             raise ValueError(f"horizon = {horizon!r}: expected >= 0 s")
         queue, channel = self._queue, self.channel
-        if self._event.is_set():  # clear() takes a lock: skip it when there is nothing to clear
-            self._event.clear()
         if not queue and channel.is_passthrough:
             return []
+        if self._waited and self._event.is_set():  # clear() takes a lock: only when set
+            self._event.clear()
         while queue:
             payload, arrival = queue.popleft()
             channel.offer(payload, now if arrival is None or arrival > now else arrival)

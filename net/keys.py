@@ -66,6 +66,18 @@ class Keys:
         return f"{self.root}/slave/state"
 
     @property
+    def measurement(self) -> str:
+        """Slave device → controller samples when the PID runs beside the master:
+        ``cathlab/<domain>/slave/measurement``."""
+        return f"{self.root}/slave/measurement"
+
+    @property
+    def actuation(self) -> str:
+        """Controller → slave device motor commands when the PID runs beside the master:
+        ``cathlab/<domain>/master/actuation``."""
+        return f"{self.root}/master/actuation"
+
+    @property
     def gains(self) -> str:
         """Tuner → slave gain updates: ``cathlab/<domain>/tuner/gains``."""
         return f"{self.root}/tuner/gains"

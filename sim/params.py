@@ -42,11 +42,14 @@ VARIANTS = ("rigid", "friction", "backlash", "flexible")
 MM_TO_DEG = (180.0 / math.pi) / 1000.0
 
 
-def spec(default: float, lo: float, hi: float, unit: str, why: str, *, lo_open: bool = False):
-    """A dataclass field carrying its allowed range, unit and rationale (read by the validator)."""
+def spec(default: float, lo: float, hi: float, unit: str, why: str, *, lo_open: bool = False,
+         integer: bool = False):
+    """A dataclass field carrying its allowed range, unit and rationale (read by the validator,
+    the scenario loader and ``cathlab params``: the one place a parameter's range is written)."""
     return field(
         default=default,
-        metadata={"range": (lo, hi), "lo_open": lo_open, "unit": unit, "doc": why},
+        metadata={"range": (lo, hi), "lo_open": lo_open, "unit": unit, "doc": why,
+                  "integer": integer},
     )
 
 
@@ -303,8 +306,9 @@ def check_fields(obj: object) -> None:
         lo, hi = rng
         lo_open = f.metadata.get("lo_open", False)
         unit = f.metadata.get("unit", "")
+        integer = f.metadata.get("integer", False)
         ok = (
-            isinstance(value, (int, float))
+            isinstance(value, int if integer else (int, float))
             and not isinstance(value, bool)
             and math.isfinite(value)
             and (value > lo if lo_open else value >= lo)
@@ -312,7 +316,8 @@ def check_fields(obj: object) -> None:
         )
         if not ok:
             bracket = "(" if lo_open else "["
+            kind = "an integer" if integer else "a finite number"
             raise ValueError(
-                f"{type(obj).__name__}.{f.name} = {value!r}: expected a finite number in "
-                f"{bracket}{lo:g}, {hi:g}] {unit}"
+                f"{getattr(obj, 'PREFIX', type(obj).__name__)}.{f.name} = {value!r}: expected "
+                f"{kind} in {bracket}{lo:g}, {hi:g}] {unit}".rstrip()
             )

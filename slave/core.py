@@ -1,8 +1,8 @@
 """The slave's control core: one ``tick()`` reads the encoders, runs both PIDs, applies the
-motor commands and steps the physics.
+motor commands and steps the physics, through a drive (:mod:`slave.drive`).
 
-The core knows neither its transport nor its clock: a node (lockstep runner, real-time process,
-Gymnasium env) feeds it setpoints and gains and calls ``tick()`` once per control period.
+The core knows neither its transport nor its clock: the slave node feeds it setpoints and gains
+and calls ``tick()`` once per control period.
 
 The output computed from the samples of tick k is applied at tick k+1 (``control_delay_ticks``,
 default 1): the computation delay of a real drive, which together with the motor lag gives the
@@ -21,9 +21,11 @@ Example:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from sim import Plant, PlantParams
+from sim.params import check_fields, spec
+from slave.drive import LocalDrive, RemoteDrive
 from slave.pid import BASE_GAINS, D_SCALE, GainBounds, Gains, Pid
 
 #: Controller units: the axial PID works in millimetres, the rotation PID in degrees.
@@ -35,23 +37,22 @@ AXES = ("axial", "rotation")
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """How the slave controls: rate, gains per axis, bounds, D-scale, filter, delay."""
+    """How the slave controls: rate, gains per axis, bounds, D-scale, filter, delay. Each
+    number's range, unit and reason is declared once, here (the scenario's ``[controller]``
+    table reads them)."""
 
-    rate_hz: float = 1000.0
+    PREFIX = "controller"
+    rate_hz: float = spec(1000.0, 1.0, 20000.0, "Hz", "control rate of the slave's PID loop")
     axial: Gains = BASE_GAINS
     rotation: Gains = BASE_GAINS
     gain_bounds: GainBounds = GainBounds(0.01, 10.0)
-    d_scale: float = D_SCALE
-    d_filter_tau: float = 5e-3
-    control_delay_ticks: int = 1
+    d_scale: float = spec(D_SCALE, 0.0, 10.0, "", "the paper's D-term scale (Eq. 3: 0.1)")
+    d_filter_tau: float = spec(5e-3, 0.0, 1.0, "s", "first-order filter of the derivative")
+    control_delay_ticks: int = spec(1, 0, 1, "ticks", "output of tick k applied at tick k+1 "
+                                    "(a real drive's computation delay)", integer=True)
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 20000.0):
-            raise ValueError(f"controller.rate_hz = {self.rate_hz!r}: expected in [1, 20000] Hz")
-        if self.control_delay_ticks not in (0, 1):
-            raise ValueError(
-                f"controller.control_delay_ticks = {self.control_delay_ticks!r}: expected 0 or 1"
-            )
+        check_fields(self)
 
     @property
     def dt(self) -> float:
@@ -59,29 +60,29 @@ class ControllerConfig:
 
 
 class SlaveCore:
-    """PID loop around the plant. Not thread-safe: one owner calls ``tick``."""
+    """The PID loop around a drive. Not thread-safe: one owner calls ``tick``.
 
-    def __init__(self, plant: Plant, pid_axial: Pid, pid_rotation: Pid, delay_ticks: int = 1):
-        if abs(pid_axial.dt - plant.control_dt) > 1e-12 or abs(pid_rotation.dt - plant.control_dt) > 1e-12:
+    ``drive`` is a :class:`~slave.drive.LocalDrive` (the plant in this process, built by
+    :meth:`build`) or a :class:`~slave.drive.RemoteDrive` (the plant across the network).
+    """
+
+    def __init__(self, drive: LocalDrive | RemoteDrive, pid_axial: Pid, pid_rotation: Pid) -> None:
+        dt = drive.control_dt
+        if abs(pid_axial.dt - dt) > 1e-12 or abs(pid_rotation.dt - dt) > 1e-12:
             raise ValueError(
-                f"PID dt {pid_axial.dt!r} / {pid_rotation.dt!r} differs from the plant's control "
-                f"period {plant.control_dt!r}"
+                f"PID dt {pid_axial.dt!r} / {pid_rotation.dt!r} differs from the drive's control "
+                f"period {dt!r}"
             )
-        self.plant = plant
+        self.drive = drive
         self.pid_axial = pid_axial
         self.pid_rotation = pid_rotation
-        self.delay_ticks = delay_ticks
+        self.control_dt = dt
         self.sp_axial = 0.0
         self.sp_rotation = 0.0
         self.ticks = 0
-        self._pending = (0.0, 0.0)
         self.last_measurement = (0.0, 0.0)
         #: Multiplies the motor commands: 1 normally, ramped to 0 by a safety stop.
         self.output_scale = 1.0
-        self._feedback = None  # networked-loop channels (set_loop_channels)
-        self._command = None
-        self._fb_latest = (0.0, 0.0)
-        self._cmd_latest = (0.0, 0.0)
 
     @classmethod
     def build(
@@ -91,19 +92,30 @@ class SlaveCore:
         *,
         seed: int = 0,
         gain_bounds: GainBounds | None = None,
+        drive: RemoteDrive | None = None,
     ) -> SlaveCore:
-        """A core with a fresh plant and both PIDs from a controller config."""
+        """A core with both PIDs from a controller config, around a fresh plant (or around
+        ``drive``, a plant on the other side of the network)."""
         cfg = config or ControllerConfig()
         if gain_bounds is not None:
-            cfg = ControllerConfig(**{**cfg.__dict__, "gain_bounds": gain_bounds})
-        plant = Plant(plant_params, control_dt=cfg.dt, seed=seed)
-        common = dict(dt=cfg.dt, bounds=cfg.gain_bounds, d_scale=cfg.d_scale,
-                      d_filter_tau=cfg.d_filter_tau)
-        pa = Pid(cfg.axial, u_limit=plant_params.axial.force_limit,
-                 error_scale=AXIAL_ERROR_SCALE, **common)
-        pr = Pid(cfg.rotation, u_limit=plant_params.rotation_axis.force_limit,
-                 error_scale=ROTATION_ERROR_SCALE, **common)
-        return cls(plant, pa, pr, delay_ticks=cfg.control_delay_ticks)
+            cfg = replace(cfg, gain_bounds=gain_bounds)
+        if drive is None:
+            drive = LocalDrive(Plant(plant_params, control_dt=cfg.dt, seed=seed),
+                               delay_ticks=cfg.control_delay_ticks)
+        pa, pr = make_pids(plant_params, cfg)
+        return cls(drive, pa, pr)
+
+    @property
+    def plant(self) -> Plant:
+        """The plant, when it is in this process (a :class:`LocalDrive`)."""
+        plant = self.drive.plant
+        if plant is None:
+            raise AttributeError("this core's plant is across the network (a RemoteDrive)")
+        return plant
+
+    @property
+    def has_plant(self) -> bool:
+        return self.drive.plant is not None
 
     # -- inputs ----------------------------------------------------------------------------
     def set_setpoint(self, axial: float, rotation: float) -> None:
@@ -124,58 +136,41 @@ class SlaveCore:
             return self.pid_rotation
         raise ValueError(f"axis {axis!r}: expected one of {', '.join(AXES)}")
 
-    def set_loop_channels(self, feedback, command) -> None:
-        """Put the network *inside* the loop (the master-side PID of the systems the paper cites):
-        each measurement crosses ``feedback`` (slave -> master) before the PID sees it and each
-        command crosses ``command`` (master -> slave) before the motor gets it; the PID uses the
-        newest measurement that has arrived and the motor holds the newest command (a lost or
-        late sample holds the previous one). Channels are :class:`net.Channel` models run on the
-        core's own tick clock; ``None`` leaves that path direct.
-        """
-        self._feedback = feedback
-        self._command = command
+    def gains(self) -> dict[str, Gains]:
+        """The gains in effect, per axis."""
+        return {a: self.pid(a).gains for a in AXES}
 
     def reset(self) -> None:
         """Plant to rest, controllers cleared, setpoints zero (gains kept)."""
-        self.plant.reset()
+        self.drive.reset()
         self.pid_axial.reset()
         self.pid_rotation.reset()
         self.sp_axial = self.sp_rotation = 0.0
-        self._pending = (0.0, 0.0)
-        self._fb_latest = self._cmd_latest = (0.0, 0.0)
         self.ticks = 0
 
     # -- the loop --------------------------------------------------------------------------
     def tick(self) -> None:
         """One control period: sense, control, actuate, step physics."""
-        plant = self.plant
-        x, th = plant.measure()
+        drive = self.drive
+        x, th = drive.measure()
         self.last_measurement = (x, th)
-        fb = self._feedback
-        if fb is not None:
-            now = self.ticks * plant.control_dt
-            fb.offer((x, th), now)
-            for sample in fb.release(now):
-                self._fb_latest = sample
-            x, th = self._fb_latest
         ux = self.pid_axial.update(self.sp_axial, x)
         ut = self.pid_rotation.update(self.sp_rotation, th)
         scale = self.output_scale
         if scale != 1.0:
             ux *= scale
             ut *= scale
-        cmd = self._command
-        if cmd is not None:
-            now = self.ticks * plant.control_dt
-            cmd.offer((ux, ut), now)
-            for sample in cmd.release(now):
-                self._cmd_latest = sample
-            ux, ut = self._cmd_latest
-        if self.delay_ticks:
-            px, pt = self._pending
-            plant.apply(px, pt)
-            self._pending = (ux, ut)
-        else:
-            plant.apply(ux, ut)
-        plant.step()
+        drive.apply(ux, ut)
+        drive.step()
         self.ticks += 1
+
+
+def make_pids(plant_params: PlantParams, cfg: ControllerConfig) -> tuple[Pid, Pid]:
+    """The axial and rotation PIDs of a controller config for a plant's force limits."""
+    common = dict(dt=cfg.dt, bounds=cfg.gain_bounds, d_scale=cfg.d_scale,
+                  d_filter_tau=cfg.d_filter_tau)
+    pa = Pid(cfg.axial, u_limit=plant_params.axial.force_limit,
+             error_scale=AXIAL_ERROR_SCALE, **common)
+    pr = Pid(cfg.rotation, u_limit=plant_params.rotation_axis.force_limit,
+             error_scale=ROTATION_ERROR_SCALE, **common)
+    return pa, pr

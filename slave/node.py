@@ -8,7 +8,12 @@ setpoint, apply valid gains bumplessly, tick the control core, and publish the s
 
 **Sequence guard.** A setpoint is applied only if its ``seq`` is newer than the last one
 applied from the same sender; older (reordered or duplicated) ones are dropped and counted in
-``stale_drops``. A new sender id (a restarted master) starts a new sequence.
+``stale_drops``. The last applied seq is kept per sender, for the :data:`MAX_SENDERS` most
+recently heard senders (a bounded map: the oldest is forgotten first). A new sender id (a
+restarted master with a new id) starts a new sequence; a sender that comes back under the same
+id after :data:`RESTART_SILENCE_S` of silence with a lower seq is taken as restarted and its
+new sequence is accepted. (So the guard assumes reordering spans less than that second: an
+old message overtaken by a whole second of newer ones would be applied again.)
 
 **Safety** (:mod:`slave.safety`): a setpoint watchdog (hold, then a controlled stop), soft
 position and velocity limits, e-stop / reset commands on ``cathlab/<d>/*/command``, a rate limit
@@ -34,6 +39,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import OrderedDict
+
+import numpy as np
 
 from net import Bus, Channel, Command, Keys, LivelinessWatch, ProtocolError, Setpoint, State, Status, decode
 from net import Gains as GainsMsg
@@ -45,9 +53,57 @@ from slave.safety import SafetyConfig, Supervisor
 
 log = logging.getLogger("cathlab.slave")
 
+#: Senders whose last applied setpoint seq is remembered (least recently heard forgotten first).
+MAX_SENDERS = 64
+#: A sender silent this long (s) that comes back with a lower seq has restarted.
+RESTART_SILENCE_S = 1.0
+
+
+class SequenceGuard:
+    """Per-sender "newest seq applied" with the restart policy of the module docstring.
+
+    Example:
+        >>> g = SequenceGuard()
+        >>> [g.accept("m", s, now=0.0) for s in (5, 7, 6)]
+        [True, True, False]
+        >>> g.accept("other", 10**9, now=0.0), g.accept("m", 4, now=0.1)
+        (True, False)
+        >>> g.accept("m", 1, now=5.0)        # silent for 4.9 s: a restarted master
+        True
+    """
+
+    def __init__(self, max_senders: int = MAX_SENDERS, restart_silence_s: float = RESTART_SILENCE_S
+                 ) -> None:
+        if max_senders < 1:
+            raise ValueError(f"max_senders = {max_senders!r}: expected >= 1")
+        self.max_senders = max_senders
+        self.restart_silence_s = restart_silence_s
+        self._last: OrderedDict[str, tuple[int, float]] = OrderedDict()  # sender -> (seq, heard)
+
+    def accept(self, sender: str, seq: int, now: float) -> bool:
+        """Whether a setpoint ``seq`` from ``sender`` heard at ``now`` is newer than the last
+        one applied from it (and, if so, remember it)."""
+        last = self._last.get(sender)
+        fresh = (last is None or seq > last[0]
+                 or now - last[1] >= self.restart_silence_s)
+        if last is not None:
+            self._last.move_to_end(sender)
+        if fresh:
+            self._last[sender] = (seq, now)
+            if len(self._last) > self.max_senders:
+                self._last.popitem(last=False)
+        else:
+            self._last[sender] = (last[0], now)
+        return fresh
+
+    def __len__(self) -> int:
+        return len(self._last)
+
 
 class SlaveNode:
-    """Control core + bus I/O + counters. One owner thread calls ``step``."""
+    """Control core + bus I/O + counters (role ``slave``; a :class:`net.node.Node`)."""
+
+    role = "slave"
 
     def __init__(
         self,
@@ -64,39 +120,44 @@ class SlaveNode:
         telemetry: Telemetry | None = None,
         time_origin: float = 0.0,
         pose_hz: float = 30.0,
+        status_hz: float = 1.0,
     ) -> None:
-        if not (math.isfinite(state_hz) and 0 < state_hz <= core.plant.control_dt ** -1):
-            raise ValueError(
-                f"state_hz = {state_hz!r}: expected in (0, {1 / core.plant.control_dt:g}] Hz"
-            )
+        dt = core.control_dt
+        if not (math.isfinite(state_hz) and 0 < state_hz <= 1.0 / dt):
+            raise ValueError(f"state_hz = {state_hz!r}: expected in (0, {1 / dt:g}] Hz")
         self.core = core
         self.bus = bus
         self.keys = keys
         self.sender = sender
-        self.state_every = max(1, int(round(1.0 / (state_hz * core.plant.control_dt))))
+        self.period = dt
+        self.state_every = max(1, int(round(1.0 / (state_hz * dt))))
+        self.status_every = max(1, int(round(1.0 / (status_hz * dt))))
         # Release each delayed message on the control tick nearest its release time.
-        self._horizon = 0.5 * core.plant.control_dt
+        self._horizon = 0.5 * dt
         self._sp_inbox = bus.subscribe(keys.setpoint, setpoint_channel)
         self._gains_inbox = bus.subscribe(keys.gains, gains_channel)
         self._cmd_inbox = bus.subscribe(keys.command("*"))
         self.telemetry = telemetry if telemetry is not None and telemetry.enabled else None
         self.time_origin = time_origin
-        self.pose_every = max(1, int(round(1.0 / (pose_hz * core.plant.control_dt))))
+        self.pose_every = max(1, int(round(1.0 / (pose_hz * dt))))
         self._poses = None
-        if self.telemetry is not None:
+        if self.telemetry is not None and core.has_plant:
             from sim.viz import PoseReader, geom_shapes
 
             self._poses = PoseReader(core.plant.model)
             self.telemetry.log_shapes(geom_shapes(core.plant.model))
         self.supervisor = Supervisor(safety)
+        self._velocity = core.drive.carriage_velocity
+        self._remote = not core.has_plant
         self._tuner_watch = tuner_watch
+        #: The operator's target (m, rad): the newest valid setpoint after the soft-limit clamp.
         self._commanded = (0.0, 0.0)
+        #: The mode as of the end of the last step (a change since is announced).
         self._mode = "waiting"
-        self._was = "waiting"
         self._fallback = False
         self._tuner_seen = False
-        self._good_gains = {a: core.pid(a).gains for a in ("axial", "rotation")}
         self._seq = 0
+        self._guard = SequenceGuard()
         self._last_sp: tuple[str, int] | None = None  # (sender, seq) of the applied setpoint
         self.last_setpoint: Setpoint | None = None
         self.gains_source = "initial"
@@ -113,8 +174,18 @@ class SlaveNode:
         self.latencies: list[float] = []
         self._rx: dict[str, tuple[int, int, int]] = {}  # sender -> (first seq, last seq, count)
         self._log_budget = 20
-        #: (time, what) of every safety event: mode changes, tuner lost / back.
+        #: (time, what) of every safety event announced: mode changes, tuner lost / back.
         self.events: list[tuple[float, str]] = []
+
+    @property
+    def mode(self) -> str:
+        """The safety mode decided at the last step (``waiting``, ``running``, ``hold``, ...)."""
+        return self._mode
+
+    @property
+    def target(self) -> tuple[float, float]:
+        """What the loop tracks now (m, rad): the operator's target, or a safety hold."""
+        return self.core.sp_axial, self.core.sp_rotation
 
     # -- inputs ----------------------------------------------------------------------------
     def _reject(self, what: str, exc: Exception) -> None:
@@ -131,8 +202,7 @@ class SlaveNode:
             return
         self.latencies.append(now - msg.t)
         self._count_received(msg)
-        last = self._last_sp
-        if last is not None and last[0] == msg.sender and msg.seq <= last[1]:
+        if not self._guard.accept(msg.sender, msg.seq, now):
             self.stats["stale_drops"] += 1
             return
         self._commanded = (self.supervisor.clamp(msg.x), msg.theta)
@@ -169,8 +239,8 @@ class SlaveNode:
         for axis in new.keys() - changed.keys():  # an unchanged set still starts the clock
             sup.first_gains(f"{msg.sender}/{axis}", now)
         try:
-            for g in changed.values():
-                core.pid_axial.bounds.check(g)
+            for axis, g in changed.items():
+                core.pid(axis).bounds.check(g)
             for axis, g in changed.items():
                 why = sup.gains_ok(core.pid(axis).gains, g, now, f"{msg.sender}/{axis}")
                 if why is not None:
@@ -181,7 +251,6 @@ class SlaveNode:
             return
         for axis, g in changed.items():
             core.set_gains(axis, g)
-            self._good_gains[axis] = g
         if self._fallback:
             self._announce(now, f"tuner back: gains from {msg.source!r}")
         self._fallback = False
@@ -229,33 +298,38 @@ class SlaveNode:
         for p in self._cmd_inbox.drain(now):
             self._on_command(p, now)
         core = self.core
-        if core.ticks % 100 == 0:
+        ticks = core.ticks
+        if ticks % 100 == 0:
             self._check_tuner(now)
-        plant = core.plant
-        d = self.supervisor.update(now, x=core.last_measurement[0], v=plant.carriage_velocity(),
-                                   theta=core.last_measurement[1])
+        x, theta = core.last_measurement
+        d = self.supervisor.update(now, x=x, v=self._velocity(), theta=theta)
         if d.mode != self._mode:
             event = f"{self._mode} -> {d.mode}: {self.supervisor.reason}"
             if self.telemetry is not None:
                 self.telemetry.text(f"{tm.EVENTS}/slave", now - self.time_origin, event)
-            self._mode = d.mode
-            self._announce(now, event)
-            if d.mode == "running" and self._was in ("stopped", "estop"):
+            if d.mode == "running" and self._mode in ("stopped", "estop"):
                 core.pid_axial.reset()  # no windup carried over from the stop
                 core.pid_rotation.reset()
-        self._was = d.mode
-        target = self._commanded if d.hold_at is None else d.hold_at
-        core.sp_axial, core.sp_rotation = target
+            self._mode = d.mode
+            self._announce(now, event)
+        tx, tth = self._commanded if d.hold_at is None else d.hold_at
+        if tx != core.sp_axial or tth != core.sp_rotation:
+            core.set_setpoint(tx, tth)
         core.output_scale = d.output_scale
+        if self._remote:
+            core.drive.now = now
         core.tick()
-        if core.ticks % self.state_every == 0:
+        ticks += 1
+        if ticks % self.state_every == 0:
             st = self.state(now)
             self.bus.publish(self.keys.state, st.encode())
             if self.telemetry is not None:
                 self._log(st, now)
+        if ticks % self.status_every == 0:
+            self.bus.publish(self.keys.status("slave"), self.status(now, 1.0 / self.period))
         tel = self.telemetry
         if tel is not None:
-            if core.ticks % self.pose_every == 0:
+            if self._poses is not None and ticks % self.pose_every == 0:
                 t = now - self.time_origin
                 for entity, (pos, quat) in self._poses.poses(core.plant.data).items():
                     tel.transform(f"{tm.WORLD}/{entity}", t, pos, quat)
@@ -264,10 +338,9 @@ class SlaveNode:
     def _log(self, st: State, now: float) -> None:
         """The state sample on the recording (mm where a person reads)."""
         tel, t = self.telemetry, now - self.time_origin
-        sp = st.ex + st.x
-        tel.scalar(tm.SLAVE_SETPOINT_RECEIVED, t, sp * 1e3)
+        tel.scalar(tm.SLAVE_SETPOINT_RECEIVED, t, st.sp_x * 1e3)
         tel.scalar(tm.SLAVE_ACTUAL_CARRIAGE, t, st.x * 1e3)
-        tel.scalar(tm.SLAVE_ERROR, t, sp * 1e3 - st.x * 1e3)
+        tel.scalar(tm.SLAVE_ERROR, t, st.ex * 1e3)
         tel.scalar(tm.SLAVE_CONTROL, t, st.ux)
         if st.tip_x is not None:
             tel.scalar(tm.SLAVE_ACTUAL_TIP, t, st.tip_x * 1e3)
@@ -283,36 +356,49 @@ class SlaveNode:
     def state(self, now: float) -> State:
         """The State message describing the loop now."""
         core = self.core
-        plant = core.plant
+        truth = core.drive.truth()
         pa, pr = core.pid_axial, core.pid_rotation
         self._seq += 1
         ga, gr = pa.gains, pr.gains
-        return State(
-            x=plant.carriage_position(), xdot=plant.carriage_velocity(),
-            theta=plant.rotation_angle(), thetadot=plant.rotation_velocity(),
-            ex=core.sp_axial - plant.carriage_position(),
-            etheta=core.sp_rotation - plant.rotation_angle(),
+        sx, sth = core.sp_axial, core.sp_rotation
+        return State.make(
+            x=truth.x, xdot=truth.xdot, theta=truth.theta, thetadot=truth.thetadot,
+            ex=sx - truth.x, etheta=sth - truth.theta,
             ux=pa.output * core.output_scale, utheta=pr.output * core.output_scale,
             gains_axial=[ga.kp, ga.ki, ga.kd], gains_rotation=[gr.kp, gr.ki, gr.kd],
             sp_seq=self._last_sp[1] if self._last_sp else -1,
             sp_sender=self._last_sp[0] if self._last_sp else None,
             stale_drops=self.stats["stale_drops"], rejects=self.stats["rejects"],
-            sim_t=plant.time, tip_x=plant.tip_position(), mode=self._mode,
-            sp_loss=min(1.0, max(0.0, self.setpoint_loss())),
-            seq=self._seq, sender=self.sender, t=now,
+            sim_t=truth.sim_t, tip_x=truth.tip_x, mode=self._mode,
+            sp_loss=min(1.0, max(0.0, self.setpoint_loss())), sp_x=sx, sp_theta=sth,
+            x_t=truth.sample_t, seq=self._seq, sender=self.sender, t=now,
         )
 
     def status(self, now: float, rate_hz: float, state: str | None = None,
                note: str | None = None) -> bytes:
         """A Status heartbeat (the mode as its state; ``note`` carries a safety event)."""
         self._seq += 1
-        return Status(role="slave", state=state or self._mode, rate_hz=rate_hz, seq=self._seq,
-                      sender=self.sender, t=now, note=note[:256] if note else None).encode()
+        return Status(role="slave", state=state or self._mode, rate_hz=rate_hz,
+                      seq=self._seq, sender=self.sender, t=now,
+                      note=note[:256] if note else None).encode()
 
     def _announce(self, now: float, note: str) -> None:
         """Publish a safety event at once (operators and the fault suite watch for them) and
         keep it in :attr:`events` (the process reports them on exit: a broken link loses the
         published copy)."""
         self.events.append((now, note))
-        self.bus.publish(self.keys.status("slave"), self.status(now, 1.0 / self.core.plant.control_dt,
-                                                                 note=note))
+        self.bus.publish(self.keys.status("slave"), self.status(now, 1.0 / self.period, note=note))
+
+    def summary(self) -> dict:
+        """Counters, setpoint latency percentiles, gains and safety events of the run."""
+        lat = np.array(self.latencies) if self.latencies else np.zeros(1)
+        return {
+            **self.stats,
+            "setpoint_loss": self.setpoint_loss(),
+            **{f"latency_ms_p{q}": float(np.percentile(lat, q) * 1e3) for q in (25, 50, 75, 99)},
+            "latency_ms_std": float(lat.std() * 1e3),
+            "gains_source": self.gains_source,
+            "events": [[t, e] for t, e in self.events[-200:]],
+            "gains_axial": list(self.core.pid_axial.gains.as_tuple()),
+            "mode": self._mode,
+        }

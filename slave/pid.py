@@ -87,7 +87,7 @@ class Pid:
 
     __slots__ = (
         "dt", "u_limit", "error_scale", "bounds", "d_scale", "d_alpha",
-        "_g", "_i", "_d", "_y_prev", "_e", "_u", "rejected_inputs",
+        "_g", "_i", "_d", "_y_prev", "_e", "_u", "rejected_inputs", "gain_changes",
     )
 
     def __init__(
@@ -119,6 +119,8 @@ class Pid:
         self.d_alpha = dt / (d_filter_tau + dt)
         self._g = self.bounds.check(gains).as_tuple()
         self.rejected_inputs = 0
+        #: Gain sets swapped in since construction (cheap to poll for a change).
+        self.gain_changes = 0
         self.reset()
 
     # -- state -----------------------------------------------------------------------------
@@ -162,6 +164,7 @@ class Pid:
         lim = self.u_limit
         self._i = lim if i > lim else (-lim if i < -lim else i)
         self._g = (kp, ki, kd)
+        self.gain_changes += 1
 
     # -- the control law -------------------------------------------------------------------
     def update(self, setpoint: float, measurement: float) -> float:

@@ -28,37 +28,32 @@ Example:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from sim.params import check_fields, spec
 from slave.pid import Gains
 
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """Safety limits and timeouts of the slave (validated; see the module docstring)."""
+    """Safety limits and timeouts of the slave (validated; see the module docstring). Each
+    field's range, unit and reason is declared once, here (the scenario's ``[safety]`` table
+    reads them)."""
 
-    watchdog_s: float = 0.5
-    stop_after_s: float = 2.0
-    stop_ramp_s: float = 0.5
-    position_limit_m: float = 0.1
-    velocity_limit_m_s: float = 0.05
-    max_gain_rate: float = 100.0  # gain units per second: far above any tuner here, it stops
-    # a tuner slamming gains across the range every tick (e.g. 0.01 <-> 10 at 1 kHz: 1e4 /s)
-    tuner_timeout_s: float = 3.0
+    PREFIX = "safety"
+    watchdog_s: float = spec(0.5, 0.001, 3600, "s", "no valid setpoint this long: hold position")
+    stop_after_s: float = spec(2.0, 0.0, 3600, "s", "holding this long: a controlled stop")
+    stop_ramp_s: float = spec(0.5, 0.0, 60, "s", "motor command ramp to zero in a stop")
+    position_limit_m: float = spec(0.1, 1e-6, 10, "m", "soft position limit (the stroke)")
+    velocity_limit_m_s: float = spec(0.05, 1e-6, 100, "m/s", "soft velocity limit")
+    max_gain_rate: float = spec(
+        100.0, 1e-6, 1e9, "/s", "gain units per second: far above any tuner here, it stops a "
+        "tuner slamming gains across the range every tick (0.01 <-> 10 at 1 kHz: 1e4 /s)")
+    tuner_timeout_s: float = spec(3.0, 0.01, 3600, "s", "no gains this long: the tuner is lost")
     safe_gains: Gains | None = None
 
     def __post_init__(self) -> None:
-        for name, lo, hi, unit in (
-            ("watchdog_s", 0.001, 3600, "s"), ("stop_after_s", 0.0, 3600, "s"),
-            ("stop_ramp_s", 0.0, 60, "s"), ("position_limit_m", 1e-6, 10, "m"),
-            ("velocity_limit_m_s", 1e-6, 100, "m/s"), ("max_gain_rate", 1e-6, 1e9, "/s"),
-            ("tuner_timeout_s", 0.01, 3600, "s"),
-        ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
-                    math.isfinite(v) and lo <= v <= hi):
-                raise ValueError(f"safety.{name} = {v!r}: expected a number in [{lo:g}, {hi:g}] {unit}")
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -70,6 +65,10 @@ class Decision:
     hold_at: tuple[float, float] | None
     #: Scale of the motor command: 1 normally, ramping to 0 in a stop, 0 in an e-stop.
     output_scale: float
+
+
+#: The decision of almost every tick: tracking, full output (shared: decisions are immutable).
+_RUNNING = Decision("running", None, 1.0)
 
 
 class Supervisor:
@@ -175,7 +174,7 @@ class Supervisor:
                 return Decision("stopped", self._hold_at, scale)
         if self.mode == "running":
             if fresh:
-                return Decision("running", None, 1.0)
+                return _RUNNING
             self.mode = "hold"
             self._hold_at = (x, theta)
             self._hold_since = now
@@ -184,7 +183,7 @@ class Supervisor:
         if fresh:
             self._event(now, "setpoints resumed")
             self.mode = "running"
-            return Decision("running", None, 1.0)
+            return _RUNNING
         if now - self._hold_since >= c.stop_after_s:
             self.mode = "stopped"
             self._stop_since = now

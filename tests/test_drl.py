@@ -12,8 +12,11 @@ import numpy as np
 import pytest
 import torch
 
+from cathlab.env import PidTuningEnv
+from cathlab.training import evaluate, make_env, train
 from slave import BASE_GAINS, GainBounds, Gains
 from tuner import known_tuners, make_tuner
+from tuner.actions import DISCRETE_ACTIONS
 from tuner.base import TuningObservation
 from tuner.drl import DrlConfig, DrlTuner, FallbackTuner, PolicyError, PolicyNotFoundError
 from tuner.drl import policy as policy_mod
@@ -23,8 +26,7 @@ from tuner.drl.networks import QNetwork
 from tuner.drl.policy import FORMAT_VERSION, Policy, load_policy, save_policy
 from tuner.drl.replay import ReplayBuffer
 from tuner.drl.spec import EnvSpec
-from tuner.drl.train import GreedyChooser, evaluate, make_env, save_curves, train
-from tuner.env import DISCRETE_ACTIONS, PidTuningEnv
+from tuner.drl.train import GreedyChooser, save_curves
 from tuner.features import FEATURE_NAMES, N_FEATURES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,7 +134,7 @@ def test_q_network_is_an_lstm_and_four_dense_layers():
 # -- bounding actor ----------------------------------------------------------------------------------
 def test_bounding_actor_reproduces_the_envs_gain_rule_bit_for_bit():
     env = PidTuningEnv(discrete=True, period_s=0.01, episode_steps=400, zero_first=0,
-                       error_limit_mm=1e9)  # never terminates: walk into every bound
+                       error_limit_mm=1e9, state_hz=1000)  # never terminates: walk into every bound
     b = BoundingActor(BOUNDS, 1.25)
     rng = np.random.default_rng(0)
     for seed in range(3):
@@ -371,7 +373,7 @@ def test_tuner_node_says_when_the_policy_period_overrides_the_configured_one(sma
     with caplog.at_level("WARNING", logger="cathlab.tuner"):
         node = TunerNode(t, LocalBus(), Keys("p"), initial={"axial": BASE_GAINS, "rotation": BASE_GAINS},
                          period_s=other)
-    assert node.period == t.period_s
+    assert node.tune_period == t.period_s
     assert f"DrlTuner runs every {t.period_s:g} s (its own period); the configured {other:g} s" \
         in caplog.text
 

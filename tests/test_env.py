@@ -13,9 +13,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-import tuner
+import cathlab
+from cathlab.env import PidTuningEnv
 from slave import BASE_GAINS, GainBounds, Gains
-from tuner.env import PidTuningEnv
 from tuner.features import (
     CLIP,
     FEATURE_NAMES,
@@ -69,7 +69,7 @@ def test_spaces_and_registration():
     assert cont.observation_space.dtype == np.float32
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        importlib.reload(tuner)  # registering again must neither warn nor fail
+        importlib.reload(cathlab)  # registering again must neither warn nor fail
 
 
 def test_unknown_keyword_and_bad_values_are_rejected():
@@ -234,7 +234,7 @@ def test_observation_is_window_features_of_the_last_window():
     for a in ([0.5, 0.5, 0.5], [-1.0, 0.2, 1.0], [0.0, 0.0, 0.0]):
         obs, _r, _t, _tr, info = env.step(np.array(a, np.float32))
         w = env.last_window()
-        assert w.errors_mm.shape == (env.ticks_per_step,)
+        assert w.errors_mm.shape == (env.samples_per_step,)
         np.testing.assert_array_equal(obs, window_features(w.errors_mm, w.setpoint_mm,
                                                            info["gains"], env.bounds))
         np.testing.assert_array_equal(obs, features_from_observation(w, env.bounds))

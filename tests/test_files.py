@@ -1,4 +1,4 @@
-"""``net.files.atomic_write``: a file is replaced whole or not at all."""
+"""``tuner.files.atomic_write``: a file is replaced whole or not at all."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from net.files import atomic_write
+from tuner.files import atomic_write
 
 
 def test_atomic_write_replaces_the_file_whole(tmp_path):

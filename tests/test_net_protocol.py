@@ -14,8 +14,11 @@ from hypothesis import strategies as st
 from net.protocol import (
     MAX_PAYLOAD_BYTES,
     PROTOCOL_VERSION,
+    Actuation,
     AxisGains,
+    Command,
     Gains,
+    Measurement,
     ProtocolError,
     Setpoint,
     State,
@@ -61,7 +64,27 @@ EXAMPLES = [
     Gains(**HEADER, axial=[0.0, 0.0, 1000.0], source="zn"),
     Status(**HEADER, role="slave", state="running", rate_hz=1000.0, note="ok"),
     Status(**HEADER, role="router", state="up", rate_hz=0.0),
+    make_state(sp_x=1.1e-4, sp_theta=0.3, x_t=12.2, mode="hold", sp_sender="master-1"),
+    Command(**HEADER, command="estop", reason="button"),
+    Measurement(**HEADER, x=1e-4, theta=0.1, x_true=1.01e-4, xdot=-1e-3, theta_true=0.1,
+                thetadot=0.0, sim_t=2.0, tip_x=0.9e-4),
+    Measurement(**HEADER, x=0.0, theta=0.0, x_true=0.0, xdot=0.0, theta_true=0.0,
+                thetadot=0.0, sim_t=0.0),
+    Actuation(**HEADER, ux=-0.25, utheta=1e-3),
 ]
+
+
+@pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
+def test_a_message_decodes_from_a_fresh_copy_of_its_bytes_as_the_memo_gives_it(msg: Any) -> None:
+    """The decode memo hands the in-process bus's subscribers the message that was encoded;
+    decoding an independent copy of the bytes (what a transport delivers) gives an equal
+    message whose every field has the same type."""
+    raw = msg.encode()
+    fresh = decode(bytes(bytearray(raw)))
+    assert decode(raw) is msg
+    assert fresh == msg and fresh is not msg
+    for name in vars(msg):
+        assert type(getattr(fresh, name)) is type(getattr(msg, name)), name
 
 
 @pytest.mark.parametrize("msg", EXAMPLES, ids=lambda m: type(m).__name__)
@@ -193,7 +216,7 @@ DECODE_ERRORS = [
     (msgpack.packb([1, 2]), "message = [1, 2]: expected a msgpack map"),
     (msgpack.packb({"type": "setpoint"}), "message.v is missing: expected protocol version 1"),
     (msgpack.packb({"v": True, "type": "setpoint"}), "message.v = True: expected protocol"),
-    (msgpack.packb({"v": 1}), "message.type is missing: expected one of 'command', 'gains', 'setpoint'"),
+    (msgpack.packb({"v": 1}), "message.type is missing: expected one of 'actuation', 'command', 'gains', 'measurement', 'setpoint'"),
     (msgpack.packb({"v": 1, "type": "nope"}), "message.type = 'nope': expected one of"),
     (msgpack.packb({"v": 1, "type": "setpoint"}), "Setpoint.seq is missing: expected an int"),
     (
@@ -372,3 +395,27 @@ def test_state_fast_path_takes_the_common_message() -> None:
                                          sp_loss=0.25)):
         wire = msgpack.unpackb(msg.encode())
         assert _state_fast(State, wire) == msg
+
+
+def test_state_make_builds_what_the_constructor_builds_and_refuses_what_it_refuses() -> None:
+    kw: dict[str, Any] = dict(HEADER, x=1e-4, xdot=0.0, theta=0.1, thetadot=0.0, ex=1e-6,
+                              etheta=0.0, ux=0.2, utheta=0.0, gains_axial=[1.2, 1.0, 0.01],
+                              gains_rotation=[1.2, 1.0, 0.01], sp_seq=3, stale_drops=0,
+                              rejects=0, sim_t=1.0, tip_x=None, mode="running", sp_sender="m",
+                              sp_loss=0.0, sp_x=1.01e-4, sp_theta=0.1, x_t=None)
+    made = State.make(**kw)
+    assert made == State(**kw)
+    assert {n: type(v) for n, v in vars(made).items()} == \
+        {n: type(v) for n, v in vars(State(**kw)).items()}
+    for field, bad in (("x", math.nan), ("ux", math.inf), ("sp_x", -math.inf), ("t", math.nan),
+                       ("gains_axial", [1.0, math.nan, 0.0]), ("mode", "flying"),
+                       ("sp_loss", 1.5), ("sim_t", -1.0)):
+        with pytest.raises(ProtocolError, match=field.split("_axial")[0]):
+            State.make(**{**kw, field: bad})
+
+
+def test_setpoint_make_builds_what_the_constructor_builds_and_refuses_what_it_refuses() -> None:
+    assert Setpoint.make(**HEADER, x=1e-4, theta=0.0) == Setpoint(**HEADER, x=1e-4, theta=0.0)
+    for bad in ({"x": math.nan}, {"x": 0.6}, {"theta": math.inf}, {"seq": -1}):
+        with pytest.raises(ProtocolError):
+            Setpoint.make(**{**HEADER, "x": 1e-4, "theta": 0.0, **bad})

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 
 from cathlab.lockstep import run_lockstep
+from cathlab.objective import PidObjective
 from cathlab.scenario import load_scenario
 from conftest import SCENARIOS
 from sim import PlantParams
 from slave import BASE_GAINS, ControllerConfig, GainBounds, GainError, Gains
 from tuner import FixedTuner, OptimalTuner, make_tuner
-from tuner.optimal import OptimizeError, PidObjective, optimize_pid
+from tuner.optimal import OptimizeError, optimize_pid
 from tuner.zn import relay_autotune
 
 #: A small version of the paper's protocol: 4 Gaussian setpoints, 1 s each, rigid plant.
@@ -72,13 +73,15 @@ def test_itae_weights_time_since_each_setpoint_change():
     iae = PidObjective(PlantParams(), ctl, src, criterion="iae")
     itae = PidObjective(PlantParams(), ctl, src, criterion="itae")
     g = Gains(0.8, 0.5, 0.5)
-    xs = iae.trajectory(g)
-    t = (np.arange(1000) + 1) * 1e-3
+    t, sp_probe, xs = iae.samples(g)  # the cost is taken over the probe's samples (100 Hz)
+    assert len(t) == 100 and np.all(np.diff(t) > 0)
     sp = np.where(t <= 0.5 + 1e-9, 0.1e-3, 0.05e-3)
+    assert np.array_equal(sp, sp_probe)
     e = np.abs(sp - xs) / 1e-3
     since = np.where(t <= 0.5 + 1e-9, t, t - 0.5)
-    assert iae.evaluate(g) == pytest.approx(e.sum() * 1e-3, rel=1e-9)
-    assert itae.evaluate(g) == pytest.approx((since * e).sum() * 1e-3, rel=1e-9)
+    dt = 0.01
+    assert iae.evaluate(g) == pytest.approx(e.sum() * dt, rel=1e-9)
+    assert itae.evaluate(g) == pytest.approx((since * e).sum() * dt, rel=1e-9)
 
 
 def test_tuner_holds_given_gains_and_is_registered():
@@ -102,7 +105,7 @@ def test_objective_pickles_without_its_simulator(objective):
     g = Gains(0.6, 0.4, 0.6)
     before = objective.evaluate(g)
     clone = pickle.loads(pickle.dumps(objective))
-    assert clone._core is None
+    assert len(pickle.dumps(objective)) < 20_000  # a description of the run, no simulator
     assert clone.evaluate(g) == before
 
 

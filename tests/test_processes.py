@@ -129,17 +129,17 @@ def test_reordered_setpoints_are_never_applied_out_of_order(cluster):
 
 
 def test_lockstep_and_processes_agree(cluster):
-    """Constant 1 mm, fixed gains, 100 ms delay on master->slave: final errors within 10 %."""
-    sets = ["--set", "network.state_hz=1000"]
-    slave = cluster.start("slave", [CONSTANT, "--delay-ms", "100", *sets])
-    tuner = cluster.start("tuner", [CONSTANT, *sets])
-    master = cluster.start("master", [CONSTANT, *sets])
+    """Constant 1 mm, fixed gains, 100 ms delay on master->slave, the default state rate (both
+    runners measure with the same probe): final errors within 10 %."""
+    slave = cluster.start("slave", [CONSTANT, "--delay-ms", "100"])
+    tuner = cluster.start("tuner", [CONSTANT])
+    master = cluster.start("master", [CONSTANT])
     assert master.wait(90) == 0
     real = master.result()
     slave.stop()
     tuner.stop()
-    sc = load_scenario(CONSTANT, overrides=["network.state_hz=1000",
-                                            "network.master_to_slave.delay_s=0.1"])
+    sc = load_scenario(CONSTANT, overrides=["network.master_to_slave.delay_s=0.1"])
+    assert sc.network.state_hz == 100.0
     lock = run_lockstep(sc).summary()
     a, b = real["final_error_mm"]["mean"], lock["final_error_mm"]["mean"]
     print(f"final error: processes {a:.5f} mm, lockstep {b:.5f} mm ({(a - b) / b * 100:+.1f} %); "
@@ -230,3 +230,30 @@ def test_protocol_doc_client_works(cluster):
     assert 0.1 < x < 0.35  # the slave moved toward 0.2 mm
     slave.stop()
     assert slave.result()["setpoints_applied"] == 300
+
+
+def test_the_pid_beside_the_master_runs_as_processes_and_agrees_with_lockstep(cluster):
+    """network.topology = "master": the slave process is the device, the master process runs
+    the PID at 1 kHz with 20 ms each way inside the loop; the run measures as lockstep does."""
+    sets = ["--set", "network.topology=master", "--set", "network.slave_to_master.delay_s=0.02",
+            "--set", "controller.axial.kp=0.5", "--set", "controller.axial.ki=0.1",
+            "--set", "controller.axial.kd=0.5"]
+    slave = cluster.start("slave", [CONSTANT, "--delay-ms", "20", *sets])
+    tuner = cluster.start("tuner", [CONSTANT, *sets])
+    master = cluster.start("master", [CONSTANT, *sets])
+    assert master.wait(90) == 0
+    real = master.result()
+    device = slave.stop() == 0 and slave.result()
+    tuner.stop()
+    print({k: device[k] for k in ("commands", "measurements", "stale_commands", "watchdog_stops",
+                                  "rejects")}, {k: real[k] for k in ("ticks", "rate_hz")})
+    assert device["topology"] == "master"
+    assert device["commands"] >= 0.9 * real["ticks"]  # a command for (almost) every PID tick
+    assert device["rejects"] == 0
+    sc = load_scenario(CONSTANT, overrides=[*(a for a in sets if a != "--set"),
+                                            "network.master_to_slave.delay_s=0.02"])
+    lock = run_lockstep(sc).summary()
+    a, b = real["final_error_mm"]["mean"], lock["final_error_mm"]["mean"]
+    print(f"PID beside the master: processes {a:.5f} mm, lockstep {b:.5f} mm")
+    assert real["states_measured"] > 0.9 * 100 * sc.duration()
+    assert abs(a - b) <= 0.15 * b + 0.002, (a, b)

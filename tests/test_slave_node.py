@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from net import Keys, LocalBus, Setpoint
 from net.channel import Channel, Impairments
@@ -73,3 +75,74 @@ def test_demo_status_line_shows_latency_and_loss() -> None:
     line = _status_line(st, 0.6)
     assert "state latency=  0.6ms  loss=2.0%  stale=4 rejects=0" in line
     assert "sp= 0.1200mm  x= 0.1000mm" in line
+
+
+# -- the stale-setpoint guard, per sender ----------------------------------------------------
+def _setpoint_node() -> tuple[SlaveNode, LocalBus, Keys]:
+    bus, keys = LocalBus(), Keys("guard")
+    return SlaveNode(SlaveCore.build(PlantParams()), bus, keys), bus, keys
+
+
+def _send(bus: LocalBus, keys: Keys, sender: str, seq: int, x_mm: float = 0.1) -> None:
+    bus.publish(keys.setpoint, Setpoint(x=x_mm * 1e-3, theta=0.0, seq=seq, sender=sender,
+                                        t=0.0).encode())
+
+
+def test_an_older_setpoint_is_dropped_even_after_another_sender_spoke() -> None:
+    """master seq 5, another sender seq 10**9, then master seq 4 (a reordered old one): the
+    last is stale for the master and must not be applied."""
+    node, bus, keys = _setpoint_node()
+    for k, (sender, seq) in enumerate((("master", 5), ("other", 10**9), ("master", 4))):
+        _send(bus, keys, sender, seq, x_mm=0.1 * (k + 1))
+        node.step(k * 1e-3)
+    assert node.stats["setpoints_applied"] == 2
+    assert node.stats["stale_drops"] == 1
+    assert node.core.sp_axial == pytest.approx(0.2e-3)  # the other sender's, not the stale one
+
+
+def test_a_sender_back_after_a_restart_is_accepted_with_a_new_sequence() -> None:
+    from slave.node import RESTART_SILENCE_S
+
+    node, bus, keys = _setpoint_node()
+    _send(bus, keys, "master", 500)
+    node.step(0.0)
+    _send(bus, keys, "master", 1)  # within the silence window: a stale duplicate
+    node.step(0.001)
+    assert node.stats["stale_drops"] == 1
+    t = 0.001 + RESTART_SILENCE_S + 0.01
+    _send(bus, keys, "master", 1, x_mm=0.3)  # the same id after a restart: seq starts over
+    node.step(t)
+    assert node.stats["setpoints_applied"] == 2 and node.core.sp_axial == pytest.approx(0.3e-3)
+
+
+def test_the_guard_remembers_a_bounded_number_of_senders() -> None:
+    from slave.node import MAX_SENDERS, SequenceGuard
+
+    g = SequenceGuard()
+    for i in range(3 * MAX_SENDERS):
+        assert g.accept(f"s{i}", 10, now=0.0)
+    assert len(g) == MAX_SENDERS
+    assert not g.accept(f"s{3 * MAX_SENDERS - 1}", 9, now=0.0)  # a recent one is still known
+
+
+@given(st.lists(st.tuples(st.sampled_from(["a", "b", "c"]), st.integers(0, 40),
+                          st.integers(0, 3)), max_size=120))
+@settings(max_examples=200, deadline=None)
+def test_per_sender_seq_never_goes_back_within_a_session(events) -> None:
+    """Interleaved senders, any reordering, silences: while a sender keeps talking (gaps below
+    the restart silence), every setpoint applied from it has a larger seq than the last one
+    applied from it, and everything else is dropped as stale."""
+    from slave.node import RESTART_SILENCE_S, SequenceGuard
+
+    g = SequenceGuard()
+    last: dict[str, int] = {}
+    heard: dict[str, float] = {}
+    now = 0.0
+    for sender, seq, gap in events:
+        now += gap * 0.4 * RESTART_SILENCE_S  # gaps of 0 .. 1.2 silences
+        restarted = sender in heard and now - heard[sender] >= RESTART_SILENCE_S
+        expect = sender not in last or seq > last[sender] or restarted
+        assert g.accept(sender, seq, now) == expect
+        if expect:
+            last[sender] = seq
+        heard[sender] = now

@@ -1,4 +1,6 @@
-"""Gain tuners behind one interface: fixed, Ziegler-Nichols, offline-optimal (fuzzy, DRL follow)."""
+"""Gain tuners behind one interface: fixed, Ziegler-Nichols, offline-optimal, fuzzy and the
+paper's DRL agent; the tuner node that runs one behind a bus; the tuning MDP's gain rule and
+features (the env itself runs on the lockstep runner, in :mod:`cathlab.env`)."""
 
 from tuner.base import FixedTuner, Tuner, TuningObservation, known_tuners, make_tuner, register
 from tuner.fuzzy import FuzzyTuner
@@ -21,18 +23,6 @@ __all__ = [
     "register",
 ]
 
-
-def _register_envs() -> None:
-    """Register the Gymnasium envs (lazy entry points: tuner.env is imported by gym.make)."""
-    import gymnasium
-
-    for env_id, kwargs in (("cathlab/PidTuning-v0", {}),
-                           ("cathlab/PidTuningDiscrete-v0", {"discrete": True})):
-        if env_id not in gymnasium.registry:  # importing twice (or reloading) must not warn
-            gymnasium.register(id=env_id, entry_point="tuner.env:PidTuningEnv", kwargs=kwargs)
-
-
-_register_envs()
 
 # The DRL tuner: importing it is cheap (torch loads only when a policy file is read).
 from tuner.drl.tuner import DrlTuner  # noqa: E402

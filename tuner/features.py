@@ -1,7 +1,7 @@
 """What a tuner reads from one tuning window: the observation vector and the Eq. 8-9 reward.
 
 Pure functions of a window of axial errors (mm), shared by the Gymnasium env
-(:mod:`tuner.env`) and by live tuners, so that a tuner fed a
+(:mod:`cathlab.env`) and by live tuners, so that a tuner fed a
 :class:`~tuner.base.TuningObservation` computes exactly the observation the agent was trained on
 (:func:`features_from_observation`).
 

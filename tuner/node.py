@@ -1,9 +1,21 @@
 """The tuner node: a :class:`tuner.base.Tuner` behind a bus.
 
 It subscribes to the slave's state, collects the axial error of each tuning period (from the
-state messages, so at the slave's ``state_hz``), asks the tuner for gains at the end of the
+state messages, so at the slave's ``state_hz``), asks the tuner for gains at the end of every
 period and publishes them as a :class:`net.Gains` message. The initial gains are published at
 the first step (and re-published every ``republish_s`` so a restarted slave picks them up).
+
+The observation handed to the tuner (:class:`~tuner.base.TuningObservation`): the axial errors
+``ex`` (mm: the slave's target minus the carriage) of the states received in the period, the
+setpoint the slave was tracking and the gains it reported in effect (both from the newest of
+those states). A period in which no state arrived (a partitioned or badly delayed state feed)
+gives an empty ``errors_mm`` and the setpoint and gains of the newest state seen before; the
+tuner is consulted all the same.
+
+The node is stepped every ``step_s`` (a :class:`net.node.Node` with that period); tuning
+decisions fall on the absolute schedule ``t0 + k * period``. :meth:`observe` returns the
+observation of the decision due now before the node acts on it, which is how the Gymnasium env
+puts its agent in the tuner's slot.
 
 Example:
     >>> from net import Keys, LocalBus
@@ -36,33 +48,43 @@ log = logging.getLogger("cathlab.tuner")
 
 
 class TunerNode:
-    """Runs a tuner every ``period_s`` on the state it receives."""
+    """Runs a tuner every tuning period on the state it receives (role ``tuner``)."""
+
+    role = "tuner"
 
     def __init__(self, tuner: Tuner, bus: Bus, keys: Keys, *, initial: dict[str, Gains],
-                 period_s: float = 1.0, sender: str = "tuner", republish_s: float = 1.0,
-                 state_channel: Channel | None = None, seed: int | None = None,
-                 telemetry: Telemetry | None = None, time_origin: float = 0.0) -> None:
-        period = getattr(tuner, "period_s", None) or period_s
-        if not (math.isfinite(period) and period > 0):
-            raise ValueError(f"period_s = {period!r}: expected a finite period > 0 s")
-        if abs(period - period_s) > 1e-9:  # e.g. a DRL policy trained on other windows
+                 period_s: float = 1.0, step_s: float = 0.005, sender: str = "tuner",
+                 republish_s: float = 1.0, state_channel: Channel | None = None,
+                 seed: int | None = None, telemetry: Telemetry | None = None,
+                 time_origin: float = 0.0) -> None:
+        tune = getattr(tuner, "period_s", None) or period_s
+        if not (math.isfinite(tune) and tune > 0):
+            raise ValueError(f"period_s = {tune!r}: expected a finite period > 0 s")
+        if not (math.isfinite(step_s) and 0 < step_s):
+            raise ValueError(f"step_s = {step_s!r}: expected a finite step > 0 s")
+        if abs(tune - period_s) > 1e-9:  # e.g. a DRL policy trained on other windows
             log.warning("tuning period: %s runs every %g s (its own period); the configured "
-                        "%g s is not used", type(tuner).__name__, period, period_s)
+                        "%g s is not used", type(tuner).__name__, tune, period_s)
         self.tuner = tuner
         self.bus = bus
         self.keys = keys
         self.sender = sender
-        self.period = period
+        self.tune_period = tune
+        self.period = min(step_s, tune)
         self.republish_s = republish_s
         self._inbox = bus.subscribe(keys.state, state_channel)
-        self.gains = dict(tuner.reset(dict(initial), seed=seed))
+        self._initial = dict(initial)
+        self._seed = seed
+        self.gains: dict[str, Gains] = dict(initial)
         self._seq = 0
         self._next_tune: float | None = None
         self._next_pub: float | None = None
         self._errors: list[float] = []
         self.last_state: State | None = None
         self._decode = Decoder(State, log)
+        self._pending: tuple[float, TuningObservation] | None = None
         self.published = 0
+        self.decisions = 0
         self.telemetry = telemetry if telemetry is not None and telemetry.enabled else None
         self.time_origin = time_origin
         self._reward = RewardParams()
@@ -86,7 +108,8 @@ class TunerNode:
             return
         t = now - self.time_origin
         info = dict(getattr(self.tuner, "last_info", None) or {})
-        info.setdefault("reward", self._reward.reward(errors_mm)[0])
+        if len(errors_mm):
+            info.setdefault("reward", self._reward.reward(errors_mm)[0])
         for key, entity in (("reward", tm.TUNER_REWARD), ("epsilon", tm.TUNER_EPSILON),
                             ("loss", tm.TUNER_LOSS)):
             v = info.get(key)
@@ -99,27 +122,61 @@ class TunerNode:
         """Malformed State messages received (counted, logged, skipped)."""
         return self._decode.rejects
 
+    @property
+    def next_decision(self) -> float | None:
+        """When the next tuning decision is due (``None`` before the first step)."""
+        return self._next_tune
+
+    def _take_in(self, now: float) -> None:
+        # a delayed state is released on the step nearest its arrival, as the slave does
+        for st in self._decode(self._inbox.drain(now, 0.5 * self.period)):
+            self.last_state = st
+            self._errors.append(st.ex * 1e3)
+
+    def observe(self, now: float) -> TuningObservation | None:
+        """The observation the tuner will be handed at ``now`` if a decision is due then
+        (else ``None``), without acting on it."""
+        if self._next_tune is None or now + 1e-9 < self._next_tune:
+            return None
+        if self._pending is not None and self._pending[0] == now:
+            return self._pending[1]
+        self._take_in(now)
+        st = self.last_state
+        gains = dict(self.gains)
+        setpoint_mm = 0.0
+        if st is not None:
+            setpoint_mm = (st.sp_x if st.sp_x is not None else st.ex + st.x) * 1e3
+            a, r = st.gains_axial, st.gains_rotation
+            gains = {"axial": Gains(a.kp, a.ki, a.kd), "rotation": Gains(r.kp, r.ki, r.kd)}
+        obs = TuningObservation(t=now, setpoint_mm=setpoint_mm,
+                                errors_mm=np.array(self._errors, dtype=np.float64), gains=gains)
+        self._pending = (now, obs)
+        return obs
+
     def step(self, now: float) -> None:
         """Take in state; at the end of each tuning period, tune and publish."""
         if self._next_tune is None:
-            self._next_tune = now + self.period
+            self.gains = dict(self.tuner.reset(dict(self._initial), seed=self._seed))
+            self._next_tune = now + self.tune_period
             self.publish(now)
-        for st in self._decode(self._inbox.drain(now)):
-            self.last_state = st
-            self._errors.append(st.ex * 1e3)
-        if now + 1e-9 >= self._next_tune:
-            self._next_tune += self.period
-            if self._errors and self.last_state is not None:
-                st = self.last_state
-                obs = TuningObservation(
-                    t=now, setpoint_mm=(st.ex + st.x) * 1e3, errors_mm=np.array(self._errors),
-                    gains=dict(self.gains))
-                self._errors = []
-                new = self.tuner.update(obs)
-                self._log(now, obs.errors_mm)
-                if new:
-                    self.gains.update(new)
-                    self.publish(now)
-                    return
+        obs = self.observe(now)
+        if obs is None:
+            self._take_in(now)
+        else:
+            self._pending = None
+            self._errors = []
+            self._next_tune += self.tune_period
+            self.decisions += 1
+            new = self.tuner.update(obs)
+            self._log(now, obs.errors_mm)
+            if new:
+                self.gains.update(new)
+                self.publish(now)
+                return
         if self._next_pub is not None and now >= self._next_pub:
             self.publish(now)
+
+    def summary(self) -> dict:
+        return {"tuner": getattr(self.tuner, "name", "tuner"), "gains_published": self.published,
+                "decisions": self.decisions, "rejects": self.rejects,
+                "gains_axial": list(self.gains["axial"].as_tuple())}

@@ -1,26 +1,19 @@
-"""The best fixed PID for a scenario, found offline by differential evolution on IAE or ITAE.
+"""The best fixed PID for a scenario, found offline by differential evolution.
 
-:class:`PidObjective` simulates the slave (a :class:`slave.SlaveCore` around a fresh plant) over
-a setpoint source exactly as the lockstep runner does - same control period, one-sample control
-delay, setpoints sampled by the master at ``publish_hz``, same seed for the sensor noise - and
-scores a candidate axial gain set by
-
-* ``"iae"``:  sum |sp - x| dt over the run, in mm s (the ``iae_mm_s`` of :mod:`master.metrics`,
-  on the true carriage position ``x``), or
-* ``"itae"``: sum (t - t_w) |sp - x| dt, in mm s^2, where ``t_w`` is the start of the evaluation
-  window (held setpoint) that ``t`` lies in, so every setpoint change weighs the same.
-
-:func:`optimize_pid` minimises it with :func:`scipy.optimize.differential_evolution` inside the
-tuning bounds (the paper's [1e-2, 1.0] by default). A candidate is a deterministic simulation,
-so the search is deterministic for a seed. ``workers > 1`` evaluates a generation in a pool of
-*spawned* processes (never forked: a forked Zenoh session deadlocks); the objective pickles
-without its cached simulator.
+An :class:`Objective` scores a candidate axial gain set by one deterministic simulated run
+(:class:`cathlab.objective.PidObjective`: the scenario's stack on the lockstep runner, IAE or
+ITAE of the operator's error). :func:`optimize_pid` minimises it with
+:func:`scipy.optimize.differential_evolution` inside the tuning bounds (the paper's
+[1e-2, 1.0] by default). A candidate is a deterministic simulation, so the search is
+deterministic for a seed. ``workers > 1`` evaluates a generation in a pool of *spawned*
+processes (never forked: a forked Zenoh session deadlocks); the objective pickles.
 
 :class:`OptimalTuner` (registered as ``"optimal"``) holds such gains - given, or optimised at
 its first ``reset`` - and never changes them. Only the axial axis is optimised; the rotation axis
 keeps the gains it is given.
 
 Example:
+    >>> from cathlab.objective import PidObjective
     >>> from sim import PlantParams
     >>> from slave import ControllerConfig
     >>> obj = PidObjective(PlantParams.for_variant("rigid"), ControllerConfig(),
@@ -34,17 +27,13 @@ from __future__ import annotations
 
 import math
 import multiprocessing
-from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from scipy.optimize import differential_evolution
 
-from master.setpoints import SetpointSource, make_source
-from sim import PlantParams
-from slave import ControllerConfig, GainBounds, Gains, SlaveCore
+from slave import ControllerConfig, GainBounds, Gains
 from tuner.base import Tuner
 
 #: Cost functions of the axial error.
@@ -52,8 +41,6 @@ CRITERIA = ("iae", "itae")
 
 #: The paper's tuning bounds.
 PAPER_BOUNDS = GainBounds(0.01, 1.0)
-
-_MM = 1e-3
 
 
 class OptimizeError(ValueError):
@@ -66,141 +53,18 @@ def _int_in(name: str, value: Any, lo: int, hi: int) -> int:
     return value
 
 
-class PidObjective:
-    """IAE (or ITAE) of the axial error of one simulated run, as a function of the axial gains.
+class Objective(Protocol):
+    """What :func:`optimize_pid` minimises: the cost of a run with given axial gains
+    (:class:`cathlab.objective.PidObjective` runs one on the lockstep runner)."""
 
-    Args:
-        plant_params: the plant.
-        controller: rate, delay, D-scale, filter, gain bounds and the rotation gains; its axial
-            gains are replaced by each candidate.
-        setpoints: a built :class:`master.SetpointSource`, or a scenario ``[setpoints]`` table
-            (built with ``seed`` and ``base_dir``).
-        seed: seed of the setpoint draw (for a table) and of the sensor noise.
-        publish_hz: how often the master samples the source (the scenario's
-            ``master.publish_hz``).
-        duration_s: run length (default: the source's duration).
-        criterion: ``"iae"`` or ``"itae"``.
-        base_dir: folder a ``file`` source's relative path is resolved against.
+    #: The controller the candidates run in (its gain bounds must contain the search box).
+    controller: ControllerConfig
+    #: The cost's name (``"iae"``, ``"itae"``, ...).
+    criterion: str
 
-    Example:
-        >>> from sim import PlantParams
-        >>> from slave import ControllerConfig
-        >>> obj = PidObjective(PlantParams(), ControllerConfig(), {"kind": "constant",
-        ...                    "value_mm": 0.1, "duration_s": 1.0})
-        >>> round(obj.evaluate(Gains(1.2, 1.0, 0.01)), 4)
-        0.0501
-    """
+    def evaluate(self, gains: Gains) -> float: ...
 
-    def __init__(
-        self,
-        plant_params: PlantParams,
-        controller: ControllerConfig,
-        setpoints: SetpointSource | Mapping[str, Any],
-        *,
-        seed: int = 0,
-        publish_hz: float = 100.0,
-        duration_s: float | None = None,
-        criterion: str = "iae",
-        base_dir: Path | None = None,
-    ) -> None:
-        if not isinstance(plant_params, PlantParams):
-            raise OptimizeError(f"plant_params = {plant_params!r}: expected a sim.PlantParams")
-        if not isinstance(controller, ControllerConfig):
-            raise OptimizeError(f"controller = {controller!r}: expected a slave.ControllerConfig")
-        if criterion not in CRITERIA:
-            raise OptimizeError(f"criterion = {criterion!r}: expected one of {', '.join(CRITERIA)}")
-        _int_in("seed", seed, 0, 2**32 - 1)
-        if not (isinstance(publish_hz, (int, float)) and math.isfinite(publish_hz)
-                and 0.1 <= publish_hz <= 1e4):
-            raise OptimizeError(f"publish_hz = {publish_hz!r}: expected a number in [0.1, 10000] Hz")
-        dt = controller.dt
-        if isinstance(setpoints, SetpointSource):
-            source = setpoints
-        elif isinstance(setpoints, Mapping):
-            source = make_source(setpoints, seed=seed, base_dir=base_dir, dt=dt)
-        else:
-            raise OptimizeError(
-                f"setpoints = {setpoints!r}: expected a SetpointSource or a [setpoints] table"
-            )
-        duration = source.duration if duration_s is None else duration_s
-        if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):
-            raise OptimizeError(f"duration_s = {duration_s!r}: expected a finite time > 0 s")
-        n = int(round(duration / dt))
-        if n < 1:
-            raise OptimizeError(f"duration_s = {duration!r}: shorter than one control tick ({dt} s)")
-        self.plant_params = plant_params
-        self.controller = controller
-        self.seed = seed
-        self.publish_hz = float(publish_hz)
-        self.criterion = criterion
-        self.n_ticks = n
-        # The master's publish schedule, precomputed once (as the lockstep runner samples it).
-        pub_every = max(1, int(round(1.0 / (publish_hz * dt))))
-        value = source.value
-        sx, sth = value(0.0)
-        ax, rot = [], []
-        for k in range(n):
-            if k % pub_every == 0:
-                sx, sth = value(k * dt)
-            ax.append(sx)
-            rot.append(sth)
-        self._pub_every = pub_every
-        self._sp_axial = np.array(ax)
-        self._sp_rotation = rot
-        t = (np.arange(n) + 1) * dt
-        self._dt = float(np.median(np.diff(t))) if n > 1 else 1.0  # as master.metrics does
-        if criterion == "itae":
-            starts = np.array([w[0] for w in source.windows()] or [0.0])
-            idx = np.clip(np.searchsorted(starts, t - 1e-9, side="right") - 1, 0, None)
-            self._weight: np.ndarray | None = t - starts[idx]
-        else:
-            self._weight = None
-        self._core: SlaveCore | None = None
-
-    # -- pickling: a spawned worker rebuilds its own simulator -------------------------------
-    def __getstate__(self) -> dict:
-        state = dict(self.__dict__)
-        state["_core"] = None
-        return state
-
-    def _simulator(self) -> SlaveCore:
-        if self._core is None:
-            self._core = SlaveCore.build(self.plant_params, self.controller, seed=self.seed)
-        return self._core
-
-    def trajectory(self, gains: Gains) -> np.ndarray:
-        """True carriage position (m) after each tick of a run with these axial gains."""
-        core = self._simulator()
-        core.reset()
-        core.plant.seed(self.seed)  # the same noise for every candidate
-        core.pid_axial.set_gains(gains)  # raises GainError outside the controller's bounds
-        n = self.n_ticks
-        xs = np.empty(n)
-        sp_x = self._sp_axial
-        sp_th = self._sp_rotation
-        every = self._pub_every
-        tick = core.tick
-        carriage = core.plant.carriage_position
-        for k in range(n):
-            if k % every == 0:
-                core.sp_axial = float(sp_x[k])
-                core.sp_rotation = sp_th[k]
-            tick()
-            xs[k] = carriage()
-        return xs
-
-    def evaluate(self, gains: Gains) -> float:
-        """The cost of one run: IAE in mm s (or ITAE in mm s^2) of the axial error."""
-        xs = self.trajectory(gains)
-        ae = np.abs(self._sp_axial - xs)
-        if self._weight is not None:
-            ae = ae * self._weight
-        cost = float(ae.sum() * self._dt) / _MM
-        return cost if math.isfinite(cost) else math.inf
-
-    def __call__(self, x: np.ndarray) -> float:
-        """The cost of ``x = (kp, ki, kd)`` (the form scipy's optimisers call)."""
-        return self.evaluate(Gains(float(x[0]), float(x[1]), float(x[2])))
+    def __call__(self, x: np.ndarray) -> float: ...
 
 
 @dataclass(frozen=True)
@@ -215,12 +79,14 @@ class OptimalResult:
     message: str
 
 
-def _validate_search(objective: PidObjective, *, bounds: GainBounds, maxiter: int, popsize: int,
+def _validate_search(objective: Objective, *, bounds: GainBounds, maxiter: int, popsize: int,
                      seed: int, workers: int, polish: bool, tol: float,
                      x0: Gains | None) -> np.ndarray | None:
     """Check the options of :func:`optimize_pid`; return ``x0`` as an array (or ``None``)."""
-    if not isinstance(objective, PidObjective):
-        raise OptimizeError(f"objective = {objective!r}: expected a PidObjective")
+    if not (callable(objective) and isinstance(getattr(objective, "controller", None),
+                                               ControllerConfig)):
+        raise OptimizeError(f"objective = {objective!r}: expected an Objective (e.g. "
+                            "cathlab.objective.PidObjective)")
     if not isinstance(bounds, GainBounds):
         raise OptimizeError(f"bounds = {bounds!r}: expected a slave.GainBounds")
     ctl = objective.controller.gain_bounds
@@ -247,7 +113,7 @@ def _validate_search(objective: PidObjective, *, bounds: GainBounds, maxiter: in
 
 
 def optimize_pid(
-    objective: PidObjective,
+    objective: Objective,
     *,
     bounds: GainBounds = PAPER_BOUNDS,
     maxiter: int = 30,
@@ -271,6 +137,7 @@ def optimize_pid(
         x0: a gain set (inside ``bounds``) put into the initial population.
 
     Example:
+        >>> from cathlab.objective import PidObjective
         >>> from sim import PlantParams
         >>> from slave import ControllerConfig
         >>> obj = PidObjective(PlantParams(), ControllerConfig(), {"kind": "constant",
@@ -310,14 +177,14 @@ class OptimalTuner(Tuner):
 
     name = "optimal"
 
-    def __init__(self, gains: Gains | None = None, *, objective: PidObjective | None = None,
+    def __init__(self, gains: Gains | None = None, *, objective: Objective | None = None,
                  bounds: GainBounds = PAPER_BOUNDS, maxiter: int = 30, popsize: int = 10,
                  seed: int = 0, workers: int = 1, polish: bool = False, tol: float = 0.01,
                  x0: Gains | None = None) -> None:
         if (gains is None) == (objective is None):
             raise OptimizeError(
                 "OptimalTuner needs exactly one of gains= (precomputed) or objective= (a "
-                "PidObjective to optimise on); got "
+                "Objective to optimise on); got "
                 f"{'both' if gains is not None else 'neither'}"
             )
         if gains is not None and not isinstance(gains, Gains):

@@ -5,11 +5,12 @@ action in a direction that is reaching the boundary", with tanh "for value limit
 no optimiser of its own. Here it is a fixed (untrained) map with two jobs:
 
 * **Bound** (:meth:`BoundingActor.apply`): the discrete action set of
-  ``cathlab/PidTuningDiscrete-v0`` (:data:`tuner.env.DISCRETE_ACTIONS`: keep, kp+/-, ki+/-,
+  ``cathlab/PidTuningDiscrete-v0`` (:data:`tuner.actions.DISCRETE_ACTIONS`: keep, kp+/-, ki+/-,
   kd+/-) moves one log-gain by ``+/- ln(discrete_factor)``, and the result goes through a
   hard tanh (``Hardtanh(ln kmin, ln kmax)``, the piecewise-linear tanh: a clip) in log scale,
-  then ``exp`` and a last clip in linear scale. That is exactly the env's update rule, to the
-  bit (tested), so a live tuner commands the gains the agent was trained on. A smooth ``tanh``
+  then ``exp`` and a last clip in linear scale. It *is* the env's update rule
+  (:class:`tuner.actions.GainRule`: one implementation), so a live tuner commands the gains the
+  agent was trained on. A smooth ``tanh``
   would squash every in-range step too (the step factor would depend on the distance to the
   bound and the gains would differ from the env's), so the piecewise-linear tanh is used.
 * **Stop growth** (:meth:`BoundingActor.mask`): an action that would move a gain that already
@@ -32,77 +33,15 @@ Example:
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from slave import GainBounds, Gains
-from tuner.env import DISCRETE_ACTIONS
+from slave import Gains
+from tuner.actions import ACTION_NAMES, DISCRETE_ACTIONS, N_ACTIONS, GainRule
 
-#: One name per discrete action, in the env's order.
-ACTION_NAMES: tuple[str, ...] = tuple(
-    "keep" if d == 0 else f"{('kp', 'ki', 'kd')[j]}{'+' if d > 0 else '-'}" for j, d in DISCRETE_ACTIONS
-)
-N_ACTIONS = len(DISCRETE_ACTIONS)
-#: Log-scale distance to a bound below which a gain counts as sitting on it.
-_ON_BOUND = 1e-9
+__all__ = ["ACTION_NAMES", "DISCRETE_ACTIONS", "N_ACTIONS", "BoundingActor", "PolicyState"]
 
-
-class BoundingActor:
-    """Keeps gains in ``bounds`` under the discrete increment actions (see module docstring).
-
-    Example:
-        >>> from slave import GainBounds, Gains
-        >>> b = BoundingActor(GainBounds(0.01, 1.0))
-        >>> lg = b.start(Gains(0.5, 0.5, 0.5))
-        >>> b.mask(lg).all()
-        np.True_
-    """
-
-    def __init__(self, bounds: GainBounds, discrete_factor: float = 1.25) -> None:
-        if not isinstance(bounds, GainBounds) or not bounds.lo > 0.0:
-            raise ValueError(f"bounds = {bounds!r}: expected GainBounds with lo > 0 (log scale)")
-        if not (isinstance(discrete_factor, (int, float)) and math.isfinite(discrete_factor)
-                and discrete_factor > 1.0):
-            raise ValueError(f"discrete_factor = {discrete_factor!r}: expected a finite factor > 1")
-        self.bounds = bounds
-        self.discrete_factor = float(discrete_factor)
-        # the same expressions as tuner.env.PidTuningEnv, so the results agree to the bit
-        self.log_step = math.log(discrete_factor)
-        self.log_lo = math.log(bounds.lo)
-        self.log_hi = math.log(bounds.hi)
-
-    def start(self, gains: Gains) -> np.ndarray:
-        """Log-gains of ``gains`` clipped into the bounds (a new float64 array)."""
-        return np.log(np.array(self.bounds.clip(gains).as_tuple(), dtype=np.float64))
-
-    def mask(self, log_gains: np.ndarray) -> np.ndarray:
-        """Allowed actions (bool, one per action): growth towards a reached bound is stopped."""
-        out = np.ones(N_ACTIONS, dtype=bool)
-        for a, (j, d) in enumerate(DISCRETE_ACTIONS):
-            if d > 0 and log_gains[j] >= self.log_hi - _ON_BOUND:
-                out[a] = False
-            elif d < 0 and log_gains[j] <= self.log_lo + _ON_BOUND:
-                out[a] = False
-        return out
-
-    def apply(self, log_gains: np.ndarray, action: int) -> np.ndarray:
-        """New log-gains after ``action`` (hard tanh into the bounds); the input is not changed."""
-        a = int(action)
-        if not 0 <= a < N_ACTIONS:
-            raise ValueError(f"action = {action!r}: expected an integer in [0, {N_ACTIONS - 1}]")
-        lg = np.array(log_gains, dtype=np.float64)
-        j, d = DISCRETE_ACTIONS[a]
-        if d:
-            lg[j] += d * self.log_step
-        np.clip(lg, self.log_lo, self.log_hi, out=lg)
-        return lg
-
-    def gains(self, log_gains: np.ndarray) -> Gains:
-        """The gains of ``log_gains`` (clipped in linear scale too: exp(ln lo) may miss lo)."""
-        lo, hi = self.bounds.lo, self.bounds.hi
-        return Gains(*(min(max(math.exp(v), lo), hi) for v in log_gains))
-
+#: The paper's bounding actor is the tuning MDP's gain rule itself (:mod:`tuner.actions`).
+BoundingActor = GainRule
 
 class PolicyState:
     """What the agent conditions on during one run: the last ``window`` observations, the

@@ -24,7 +24,7 @@ from typing import Any
 
 #: Losses the learner can minimise on the TD error.
 LOSSES = ("huber", "mse")
-#: Start-gain choices of the tuning env (``tuner.env.BASE_GAIN_CHOICES``).
+#: Start-gain choices of the tuning env (``cathlab.env.BASE_GAIN_CHOICES``).
 BASE_GAINS = ("random", "paper")
 
 

@@ -52,14 +52,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from net.files import atomic_write
+from tuner.actions import DISCRETE_ACTIONS
 from tuner.drl.agent import DqnAgent, build_network, greedy_action
 from tuner.drl.bounding import ACTION_NAMES, N_ACTIONS, BoundingActor, PolicyState
 from tuner.drl.config import DrlConfig
 from tuner.drl.errors import PolicyError, PolicyNotFoundError
 from tuner.drl.spec import EnvSpec
-from tuner.env import DISCRETE_ACTIONS
 from tuner.features import FEATURE_NAMES, N_FEATURES
+from tuner.files import atomic_write
 
 FORMAT = "cathlab-drl-policy"
 FORMAT_VERSION = 1
@@ -77,6 +77,8 @@ def jsonable(obj: Any) -> Any:
         >>> jsonable({"g": Gains(1.0, 0.5, 0.1), "x": (1, float("nan")), "n": np.float32(2)})
         {'g': {'kp': 1.0, 'ki': 0.5, 'kd': 0.1}, 'x': [1, None], 'n': 2.0}
     """
+    if callable(getattr(obj, "to_data", None)) and not isinstance(obj, type):
+        return jsonable(obj.to_data())  # a scenario: its TOML form
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if isinstance(obj, dict):

@@ -1,13 +1,13 @@
 """The part of the tuning env a trained policy depends on, recorded with it.
 
 A policy is only meaningful with the observation scale, gain bounds, action step, tuning
-period and reward it was trained with. :class:`EnvSpec` reads them from a
-:class:`tuner.env.PidTuningEnv` (its public attributes), travels in the policy file, and lets
+period and reward it was trained with. :class:`EnvSpec` reads them from a tuning env (the
+public attributes of :class:`cathlab.env.PidTuningEnv`), travels in the policy file, and lets
 a live tuner compute the same observation (:func:`tuner.features.features_from_observation`)
 and - when it keeps learning online - the same reward (:class:`tuner.features.RewardParams`).
 
 Example:
-    >>> from tuner.env import PidTuningEnv
+    >>> from cathlab.env import PidTuningEnv
     >>> env = PidTuningEnv(period_s=0.2, episode_steps=2, discrete=True)
     >>> spec = EnvSpec.from_env(env)
     >>> spec.period_s, spec.gain_bounds, spec.discrete_factor
@@ -21,7 +21,6 @@ Example:
 
 from __future__ import annotations
 
-import inspect
 import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
@@ -30,13 +29,10 @@ import numpy as np
 
 from slave import GainBounds
 from tuner.base import TuningObservation
-from tuner.env import PidTuningEnv
 from tuner.features import MIN_STEP_MM, RewardParams, features_from_observation
 
 #: The spec fields that change what a policy observes or commands.
 ACTING_FIELDS = ("period_s", "gain_bounds", "discrete_factor", "error_scale_mm", "min_step_mm")
-
-_ENV_DEFAULT_FACTOR = inspect.signature(PidTuningEnv).parameters["discrete_factor"].default
 
 
 @dataclass(frozen=True)
@@ -68,14 +64,13 @@ class EnvSpec:
         RewardParams(self.epsilon_mm, self.sigma_mm, self.fast_conv_fraction)
 
     @classmethod
-    def from_env(cls, env: PidTuningEnv, discrete_factor: float | None = None) -> EnvSpec:
-        """The spec of ``env``; ``discrete_factor`` is the one it was built with (the env's
-        default if ``None``: the env keeps it only in log form)."""
+    def from_env(cls, env: Any) -> EnvSpec:
+        """The spec of a tuning env (its public attributes)."""
         rp = env.reward_params
         return cls(
             period_s=float(env.period_s),
             gain_bounds=(float(env.bounds.lo), float(env.bounds.hi)),
-            discrete_factor=float(_ENV_DEFAULT_FACTOR if discrete_factor is None else discrete_factor),
+            discrete_factor=float(env.discrete_factor),
             error_scale_mm=float(env.error_scale_mm),
             min_step_mm=float(MIN_STEP_MM),
             epsilon_mm=float(rp.epsilon_mm),

@@ -1,4 +1,9 @@
-"""Training and evaluating the DQN tuner on ``cathlab/PidTuningDiscrete-v0``, and its curves.
+"""Training and evaluating the DQN tuner on a discrete tuning env, and its curves.
+
+The env is given (:mod:`cathlab.training` builds ``cathlab/PidTuningDiscrete-v0`` from a
+scenario and a :class:`~tuner.drl.config.DrlConfig`); this module only needs its Gymnasium API
+and its public attributes (``discrete``, ``episode_steps``, ``bounds``, ``zero_first``, the
+ones :class:`~tuner.drl.spec.EnvSpec` reads).
 
 :func:`train` runs the paper's episodic loop (base gains drawn uniformly within the bounds at
 every reset, setpoint 0 for the first ``zero_first`` turns, Eq. 8-9 reward: all the env's) with
@@ -29,11 +34,12 @@ starting from the paper's base gains by default. An episode that goes unstable c
 remaining windows at ``error_limit_mm``.
 
 Example:
-    >>> cfg = DrlConfig(lstm_hidden=8, dense_units=(8, 8, 8), zero_first=1)
-    >>> agent, metrics = train(cfg, {"period_s": 0.1}, seed=0, episodes=2, steps=3, progress=False)
+    >>> from cathlab.training import make_env
+    >>> cfg = DrlConfig(lstm_hidden=8, dense_units=(8, 8, 8), zero_first=1, episodes=2, steps=3)
+    >>> agent, metrics = train(cfg, make_env(cfg, {"period_s": 0.1}), seed=0, progress=False)
     >>> [m["steps"] for m in metrics], metrics[-1]["env_steps"]
     ([3, 3], 6)
-    >>> r = evaluate(agent, {"period_s": 0.1}, seed=1, episodes=1, steps=3)
+    >>> r = evaluate(agent, make_env(cfg, {"period_s": 0.1}, base_gains="paper"), seed=1, episodes=1)
     >>> r.n_windows
     2
 """
@@ -41,7 +47,7 @@ Example:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
@@ -50,106 +56,48 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from slave import GainBounds, Gains
+from slave import GainBounds
 from tuner.drl.agent import DqnAgent
 from tuner.drl.config import DrlConfig
-from tuner.drl.policy import Policy, jsonable
+from tuner.drl.policy import Policy
 from tuner.drl.spec import EnvSpec
-from tuner.env import PidTuningEnv
-
-#: Env arguments the trainer sets from the config (an env_kwargs value must agree).
-_MANAGED = ("discrete", "episode_steps", "bounds", "base_gains", "zero_first")
 
 #: ``callback(episode_index, episode_metrics, agent)``; returning ``False`` stops training.
 Callback = Callable[[int, dict, DqnAgent], "bool | None"]
 
 
-def make_env(config: DrlConfig, env_kwargs: Mapping[str, Any] | None = None, *,
-             steps: int | None = None, base_gains: str | Gains | None = None) -> PidTuningEnv:
-    """The discrete tuning env for ``config`` (bounds, steps, zero_first, base gains) with
-    ``env_kwargs`` for everything else (plant, period, setpoint distribution, reward widths...).
-
-    Example:
-        >>> env = make_env(DrlConfig(), {"period_s": 0.5}, steps=4)
-        >>> env.episode_steps, env.action_space
-        (4, Discrete(7))
-    """
-    kw = dict(env_kwargs or {})
-    want = {
-        "discrete": True,
-        "episode_steps": config.steps if steps is None else steps,
-        "bounds": GainBounds(*config.gain_bounds),
-        "base_gains": config.base_gains if base_gains is None else base_gains,
-        "zero_first": config.zero_first,
-    }
-    for key in _MANAGED:
-        if key in kw and kw[key] != want[key] and not (key == "base_gains" and base_gains is not None):
-            raise ValueError(f"env_kwargs[{key!r}] = {kw[key]!r} disagrees with the DRL config "
-                             f"({want[key]!r}): set it in DrlConfig (or train's steps=) instead")
-        kw.pop(key, None)
-    return PidTuningEnv(**want, **kw)
-
-
-def from_scenario(scenario: Any, config: DrlConfig | None = None,
-                  ) -> tuple[DrlConfig, dict[str, Any]]:
-    """``(config, env_kwargs)`` for training on a cathlab ``Scenario`` (duck-typed: ``.plant``,
-    ``.controller``, ``.tuner.bounds``, ``.tuner.period_s``, ``.setpoints``): the scenario's
-    plant, controller, tuning period and bounds; a ``gaussian`` setpoint table's mean, std,
-    ``count`` (-> steps per episode) and ``zero_first``. Other config fields come from ``config``.
-
-    Example:
-        >>> from types import SimpleNamespace
-        >>> from sim import PlantParams
-        >>> s = SimpleNamespace(plant=PlantParams(), controller=None, setpoints={
-        ...     "kind": "gaussian", "mean_mm": 0.1, "std_mm": 0.05, "count": 100},
-        ...     tuner=SimpleNamespace(bounds=GainBounds(0.01, 1.0), period_s=1.0))
-        >>> cfg, kw = from_scenario(s)
-        >>> cfg.steps, cfg.gain_bounds, sorted(kw)
-        (100, (0.01, 1.0), ['period_s', 'plant_params', 'setpoint_mean_mm', 'setpoint_std_mm'])
-    """
-    config = config or DrlConfig()
-    sp = dict(getattr(scenario, "setpoints", None) or {})
-    if sp.get("kind", "gaussian") != "gaussian":
-        raise ValueError(f"scenario setpoints.kind = {sp.get('kind')!r}: the tuning env draws "
-                         "gaussian setpoints; train on a gaussian scenario (e.g. paper)")
-    b = scenario.tuner.bounds
-    kw: dict[str, Any] = {"plant_params": scenario.plant, "period_s": scenario.tuner.period_s}
-    if scenario.controller is not None:
-        kw["controller"] = scenario.controller
-    for key, arg in (("mean_mm", "setpoint_mean_mm"), ("std_mm", "setpoint_std_mm")):
-        if key in sp:
-            kw[arg] = sp[key]
-    cfg = replace(config, gain_bounds=(b.lo, b.hi), steps=int(sp.get("count", config.steps)),
-                  zero_first=int(sp.get("zero_first", config.zero_first)))
-    return cfg, kw
-
-
-def _check_env_kwargs(env_kwargs: Mapping[str, Any]) -> None:
-    if not isinstance(env_kwargs, Mapping):
-        raise TypeError(f"env_kwargs = {env_kwargs!r}: expected a mapping of PidTuningEnv arguments")
+def check_env(config: DrlConfig, env: Any, *, evaluation: bool = False) -> None:
+    """Refuse an env that does not match ``config``: discrete actions, the config's gain bounds,
+    ``steps`` tuning turns and ``zero_first`` (and, for training, its base-gain draw)."""
+    want = {"discrete": True, "episode_steps": config.steps,
+            "bounds": GainBounds(*config.gain_bounds), "zero_first": config.zero_first}
+    if not evaluation:
+        want["base_gains"] = config.base_gains
+    for key, value in want.items():
+        got = getattr(env, key, None)
+        if got != value:
+            raise ValueError(f"env.{key} = {got!r} disagrees with the DRL config ({value!r}): "
+                             "build the env from the config (cathlab.training.make_env)")
 
 
 def train(
-    config: DrlConfig | None = None,
-    env_kwargs: Mapping[str, Any] | None = None,
+    config: DrlConfig,
+    env: Any,
     *,
     seed: int,
-    episodes: int | None = None,
-    steps: int | None = None,
     progress: bool = True,
     callback: Callback | None = None,
+    agent: DqnAgent | None = None,
 ) -> tuple[DqnAgent, list[dict[str, Any]]]:
-    """Train a DQN tuner; ``episodes``/``steps`` override the config's (the returned agent's
-    config records what was run). Returns ``(agent, per-episode metrics)``."""
-    config = config or DrlConfig()
-    env_kwargs = dict(env_kwargs or {})
-    _check_env_kwargs(env_kwargs)
-    config = replace(config, episodes=config.episodes if episodes is None else episodes,
-                     steps=config.steps if steps is None else steps)
-    env = make_env(config, env_kwargs)
-    spec = EnvSpec.from_env(env, env_kwargs.get("discrete_factor"))
-    agent = DqnAgent(config, spec, seed=seed)
-    agent.env_kwargs = jsonable(env_kwargs)
+    """Train a DQN tuner for ``config.episodes`` episodes on ``env`` (built for ``config``:
+    :func:`check_env`). ``agent`` continues a given agent (its replay, schedule and weights:
+    fine-tuning) instead of a new one. Returns ``(agent, per-episode metrics)``."""
+    check_env(config, env)
+    spec = EnvSpec.from_env(env)
+    if agent is None:
+        agent = DqnAgent(config, spec, seed=seed)
+    elif agent.spec.acting_diff(spec):
+        raise ValueError(f"env differs from the agent's (env, agent): {spec.acting_diff(agent.spec)}")
     state = agent.new_state()
     metrics: list[dict[str, Any]] = []
     threads = torch.get_num_threads()
@@ -169,11 +117,6 @@ def train(
                 a = agent.act(s, m, epsilon=agent.epsilon)
                 obs, r, terminated, truncated, info = env.step(a)
                 state.observe(a, obs)
-                if state.gains != info["commanded_gains"]:
-                    raise RuntimeError(
-                        f"the bounding actor's gains {state.gains} differ from the env's "
-                        f"{info['commanded_gains']}: tuner.env's update rule changed; update "
-                        "tuner.drl.bounding to match")
                 loss = agent.observe(s, a, r, state.stack(), terminated, state.mask())
                 if loss is not None:
                     losses.append(loss)
@@ -274,7 +217,7 @@ class EvalResult:
         return int(self.errors_mm.size)
 
 
-def rollout_final_errors(env: PidTuningEnv, chooser: Chooser, *, seed: int, episodes: int,
+def rollout_final_errors(env: Any, chooser: Chooser, *, seed: int, episodes: int,
                          skip: int) -> EvalResult:
     """Run ``episodes`` episodes (the first reset with ``seed``) and collect the final errors of
     the windows after the first ``skip`` (the zero-setpoint turns)."""
@@ -305,30 +248,28 @@ def rollout_final_errors(env: PidTuningEnv, chooser: Chooser, *, seed: int, epis
     return EvalResult(np.asarray(errors, dtype=np.float64), means, unstable, gains)
 
 
-def evaluate(policy: Policy | DqnAgent | None, env_kwargs: Mapping[str, Any] | None = None, *,
-             seed: int, episodes: int = 3, steps: int | None = None,
-             base_gains: str | Gains = "paper", config: DrlConfig | None = None) -> EvalResult:
-    """Greedy rollouts of ``policy`` (``None``: keep the start gains) on held-out setpoints.
-
-    The env is built as in training (``config``: the policy's, or given for ``policy=None``)
-    with ``base_gains`` as the start; its spec must match the policy's.
+def evaluate(policy: Policy | DqnAgent | None, env: Any, *, seed: int, episodes: int = 3,
+             config: DrlConfig | None = None) -> EvalResult:
+    """Greedy rollouts of ``policy`` (``None``: keep the start gains) on ``env``, held-out
+    setpoints by ``seed``; the env must be built for the policy's config (its start gains may
+    differ: evaluation usually starts from the paper's base gains) and match its spec.
 
     Example:
-        >>> r = evaluate(None, {"period_s": 0.1}, seed=5, episodes=1, steps=4,
-        ...              config=DrlConfig(zero_first=2))
+        >>> from cathlab.training import make_env
+        >>> cfg = DrlConfig(zero_first=2, steps=4)
+        >>> r = evaluate(None, make_env(cfg, {"period_s": 0.1}, base_gains="paper"), seed=5,
+        ...              episodes=1, config=cfg)
         >>> r.n_windows, [round(g, 9) for g in r.final_gains[0]]
         (2, [1.0, 1.0, 0.01])
     """
     if policy is not None:
         config = policy.config
     config = config or DrlConfig()
-    env_kwargs = dict(env_kwargs or {})
-    _check_env_kwargs(env_kwargs)
-    env = make_env(config, env_kwargs, steps=steps, base_gains=base_gains)
+    check_env(replace(config, steps=env.episode_steps), env, evaluation=True)
     if policy is None:
         chooser: Chooser = FunctionChooser(None)
     else:
-        diff = EnvSpec.from_env(env, env_kwargs.get("discrete_factor")).acting_diff(policy.spec)
+        diff = EnvSpec.from_env(env).acting_diff(policy.spec)
         if diff:
             raise ValueError(f"evaluation env differs from the policy's (env, policy): {diff}")
         chooser = GreedyChooser(policy)

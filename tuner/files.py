@@ -1,4 +1,5 @@
-"""Files that a crash cannot corrupt: policies, checkpoints, gains files and results.
+"""Files that a crash cannot corrupt: policies, checkpoints and gains files (and, for the
+layers above the tuner, results).
 
 ``atomic_write(path)`` yields a file object on a temporary file in the target's folder; when
 the ``with`` block ends normally the data are flushed and fsynced, the temporary is
