@@ -22,6 +22,9 @@ The MDP (our reading of Omisore et al.; docs/ENV.md gives every choice and why):
   period, measured by the stack's probe (undelayed: the designer's signal, not a message).
 * **Termination**: ``|error| > error_limit_mm`` or a non-finite error ends the episode with
   ``unstable_reward`` (default ``-5 * episode_steps``).
+* **Domain randomisation**: with a ``[train]`` table (:mod:`cathlab.scenario.train`) each
+  episode draws its plant, setpoint amplitude and network (``randomize=False`` turns it off,
+  for evaluation); ``env.last_draw`` says what was drawn.
 * **Impairments**: the scenario's ``[network]`` tables, per direction and topology. Two
   shorthands add whole tuning periods of delay: ``action_delay_steps = k`` on the gains
   (``tuner_to_slave``), ``obs_delay_steps = k`` on the tuner's state feed (``slave_to_tuner``).
@@ -50,7 +53,8 @@ import numpy as np
 from gymnasium import spaces
 
 from cathlab.lockstep import Lockstep, Trace
-from cathlab.scenario import Scenario, load_scenario_data
+from cathlab.scenario import Scenario, apply_draw, load_scenario_data
+from cathlab.scenario.train import Draw
 from cathlab.stack import Stack, build_stack
 from net import Impairments
 from sim import PlantParams
@@ -59,7 +63,7 @@ from tuner.actions import DISCRETE_ACTIONS, GainRule
 from tuner.base import Tuner, TuningObservation
 from tuner.features import CLIP, MIN_STEP_MM, N_FEATURES, SCALE_MM, RewardParams, window_features
 
-BASE_GAIN_CHOICES = ("random", "paper")
+BASE_GAIN_CHOICES = ("random", "log-uniform", "paper")
 
 
 def _positive(name: str, value: Any, *, unit: str = "", integer: bool = False,
@@ -138,6 +142,7 @@ class PidTuningEnv(gym.Env):
         obs_delay_steps: int = 0,
         state_hz: float | None = None,
         trace: bool = False,
+        randomize: bool = True,
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None:
@@ -212,6 +217,9 @@ class PidTuningEnv(gym.Env):
         self.scenario = base.edit(
             plant=plant, controller=cfg, duration_s=None, setpoints=setpoints, network=network,
             tuner=replace(base.tuner, bounds=self.bounds, period_s=self.period_s))
+        #: Domain randomisation of each episode (the scenario's ``[train]`` table), if any.
+        self.train = self.scenario.train if randomize else None
+        self.last_draw: Draw | None = None
         if isinstance(base_gains, Gains):
             self.bounds.check(base_gains)
         elif base_gains not in BASE_GAIN_CHOICES:
@@ -261,6 +269,9 @@ class PidTuningEnv(gym.Env):
         if self.base_gains == "paper":
             return self.bounds.clip(BASE_GAINS)
         b = self.bounds
+        if self.base_gains == "log-uniform":
+            lg = self.np_random.uniform(math.log(b.lo), math.log(b.hi), 3)
+            return self.rule.gains(lg)
         return Gains(*(float(v) for v in self.np_random.uniform(b.lo, b.hi, 3)))
 
     def _command(self, action: Any) -> Gains:
@@ -280,6 +291,12 @@ class PidTuningEnv(gym.Env):
         episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         start = self._start_gains()
         sc = self.scenario
+        if self.train is not None:  # this episode's plant, setpoint amplitude and network
+            self.last_draw = d = self.train.draw(self.np_random)
+            sc = apply_draw(sc, d)
+            sp = dict(sc.setpoints)
+            sp.update(mean_mm=sp["mean_mm"] * d.setpoint_scale, std_mm=sp["std_mm"] * d.setpoint_scale)
+            sc = replace(sc, setpoints=sp)
         sc = replace(sc, seed=episode_seed,
                      controller=replace(sc.controller, axial=start))
         if self.stack is not None:

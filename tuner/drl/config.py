@@ -25,7 +25,7 @@ from typing import Any
 #: Losses the learner can minimise on the TD error.
 LOSSES = ("huber", "mse")
 #: Start-gain choices of the tuning env (``cathlab.env.BASE_GAIN_CHOICES``).
-BASE_GAINS = ("random", "paper")
+BASE_GAINS = ("random", "log-uniform", "paper")
 
 
 def _int(name: str, v: Any, lo: int, hi: int | None = None) -> None:
@@ -48,7 +48,8 @@ class DrlConfig:
         steps: tuning steps per episode (paper: 100 "step units").
         gain_bounds: ``(kmin, kmax)`` of every gain (paper: [1e-2, 1.0]).
         base_gains: start gains of each training episode: ``"random"`` (paper: uniform within
-            the bounds) or ``"paper"`` ((1.2, 1.0, 0.01) clipped into the bounds).
+            the bounds), ``"log-uniform"`` (uniform in log scale: small gains as likely as large
+            ones) or ``"paper"`` ((1.2, 1.0, 0.01) clipped into the bounds).
         zero_first: tuning turns per episode with setpoint 0 (paper: 10).
         gamma: discount (paper: 0.85).
         batch_size: minibatch (paper: 32).

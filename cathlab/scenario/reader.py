@@ -1,14 +1,8 @@
-"""Scenario files (TOML): one file describes a whole run.
+"""Loading a scenario: TOML text or data -> a validated :class:`~cathlab.scenario.Scenario`.
 
-A scenario names the plant variant and its parameters, the controller and its gains, the tuner,
-the setpoints, the duration and the seed. It is validated once, here, at the edge: an unknown
-key, a wrong type or an out-of-range value fails with one line naming the key, the value and the
-allowed range. ``--set key=value`` overrides use the same dotted keys.
-
-Example:
-    >>> s = load_scenario_text('seed = 3\\n[setpoints]\\nkind = "constant"\\nvalue_mm = 1.0\\n')
-    >>> s.seed, s.setpoints["kind"], s.plant.variant
-    (3, 'constant', 'rigid')
+Validated once, here, at the edge: an unknown key, a wrong type or an out-of-range value fails
+with one line naming the key, the value and the allowed range. ``--set key=value`` overrides
+use the same dotted keys.
 """
 
 from __future__ import annotations
@@ -17,11 +11,20 @@ import copy
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
-from master.setpoints import SetpointError, SetpointSource, make_source, setpoint_keys
+from cathlab.scenario.configs import (
+    DIRECTIONS,
+    MasterConfig,
+    NetworkConfig,
+    Scenario,
+    ScenarioError,
+    TunerConfig,
+)
+from cathlab.scenario.train import TrainConfig
+from master.setpoints import SetpointError
 from net import Impairments
 from sim import AxisParams, BacklashParams, PlantParams, SensorParams
 from sim.params import VARIANTS, FlexibleParams
@@ -29,11 +32,6 @@ from slave import ControllerConfig, GainBounds, Gains
 from slave.pid import BASE_GAINS
 from slave.safety import SafetyConfig
 from tuner import known_tuners
-
-
-class ScenarioError(ValueError):
-    """A scenario that cannot be run: the message names the key, the value and what is allowed."""
-
 
 _MISSING = object()
 
@@ -168,51 +166,12 @@ def _controller(t: _Table) -> ControllerConfig:
     return ControllerConfig(axial=axial, rotation=rotation, gain_bounds=bounds, **values)
 
 
-@dataclass(frozen=True)
-class TunerConfig:
-    """Which tuner sets the gains, its tuning range (the paper's [1e-2, 1.0]) and period."""
-
-    name: str = "fixed"
-    bounds: GainBounds = GainBounds(0.01, 1.0)
-    period_s: float = 1.0
-
-
 def _tuner(t: _Table) -> TunerConfig:
     name = t.text("name", "fixed", known_tuners())
     bounds = _bounds(t, 0.01, 1.0)
     period = t.num("period_s", 1.0, 0.0, 3600.0, "s", lo_open=True)
     t.done()
     return TunerConfig(name=name, bounds=bounds, period_s=period)
-
-
-@dataclass(frozen=True)
-class MasterConfig:
-    """Operator side: how often setpoints are sent."""
-
-    publish_hz: float = 100.0
-
-
-#: The four directions of the network, each with its own impairment profile.
-DIRECTIONS = ("master_to_slave", "slave_to_master", "tuner_to_slave", "slave_to_tuner")
-
-
-@dataclass(frozen=True)
-class NetworkConfig:
-    """Impairments per direction (applied at the receiver) and the slave's state rate."""
-
-    master_to_slave: Impairments = field(default_factory=Impairments)
-    slave_to_master: Impairments = field(default_factory=Impairments)
-    tuner_to_slave: Impairments = field(default_factory=Impairments)
-    slave_to_tuner: Impairments = field(default_factory=Impairments)
-    state_hz: float = 100.0
-    domain: str = "cathlab"
-    #: Where the PID sits: "slave" (the card: the loop is local, the network delays the
-    #: setpoints and gains) or "master" (the systems the paper cites: the loop closes across
-    #: the network, so master_to_slave delays the commands and slave_to_master the feedback).
-    topology: str = "slave"
-
-    def impairments(self, direction: str) -> Impairments:
-        return getattr(self, direction)
 
 
 def _safety(t: _Table, bounds: GainBounds) -> SafetyConfig:
@@ -238,85 +197,6 @@ def _network(t: _Table) -> NetworkConfig:
             raise ScenarioError(msg) from None
     t.done()
     return NetworkConfig(state_hz=state_hz, domain=domain, topology=topology, **dirs)
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """A validated scenario (immutable). Edit it with :meth:`edit` (typed, re-validated) or
-    :meth:`with_overrides` (``key=value`` strings, for the command line); :meth:`to_data` is
-    its TOML form."""
-
-    name: str
-    description: str
-    seed: int
-    duration_s: float | None
-    plant: PlantParams
-    controller: ControllerConfig
-    tuner: TunerConfig
-    master: MasterConfig
-    network: NetworkConfig
-    safety: SafetyConfig
-    setpoints: dict
-    base_dir: Path | None = None
-
-    def source(self, seed: int | None = None) -> SetpointSource:
-        """The setpoint source of this scenario (seeded by the scenario seed unless given)."""
-        return make_source(self.setpoints, seed=self.seed if seed is None else seed,
-                           base_dir=self.base_dir, dt=self.controller.dt)
-
-    def duration(self, source: SetpointSource | None = None) -> float:
-        return self.duration_s if self.duration_s is not None else (source or self.source()).duration
-
-    def with_overrides(self, assignments: list[str]) -> Scenario:
-        """A new scenario with ``key=value`` overrides (TOML values) applied and re-validated.
-
-        Overrides apply to :meth:`to_data`: values left at their defaults follow a changed
-        ``plant.variant``; setting ``setpoints.kind`` to another kind drops the keys the old
-        kind alone used.
-        """
-        data = self.to_data()
-        for a in assignments:
-            key, value = parse_assignment(a)
-            node = data
-            parts = key.split(".")
-            for p in parts[:-1]:
-                nxt = node.setdefault(p, {})
-                if not isinstance(nxt, dict):
-                    raise ScenarioError(f"--set {a}: {p!r} is a value, not a table")
-                node = nxt
-            if parts == ["setpoints", "kind"] and value != node.get("kind"):
-                for k in set(node) - setpoint_keys(value):
-                    del node[k]
-            node[parts[-1]] = value
-        return load_scenario_data(data, base_dir=self.base_dir)
-
-    def edit(self, **changes: Any) -> Scenario:
-        """A new scenario with whole fields replaced by typed values (``controller=``,
-        ``network=``, ``setpoints=``, ...), re-validated like a file.
-
-        Example:
-            >>> from dataclasses import replace
-            >>> s = load_scenario_text("")
-            >>> t = s.edit(controller=replace(s.controller, axial=Gains(0.5, 0.1, 0.5)))
-            >>> t.controller.axial.kd, s.controller.axial.kd
-            (0.5, 0.01)
-        """
-        return load_scenario_data(to_data(replace(self, **changes)), base_dir=self.base_dir)
-
-    def with_impairments(self, direction: str, impairments: Impairments) -> Scenario:
-        """A new scenario with one direction's impairments replaced."""
-        if direction not in DIRECTIONS:
-            raise ScenarioError(f"direction {direction!r}: expected one of {', '.join(DIRECTIONS)}")
-        return self.edit(network=replace(self.network, **{direction: impairments}))
-
-    def to_data(self, resolved: bool = False) -> dict[str, Any]:
-        """The scenario as TOML data: what differs from the defaults (``resolved=True``: every
-        key of every table). Loading it gives this scenario back."""
-        return to_data(self, resolved=resolved)
-
-    def to_toml(self, resolved: bool = False) -> str:
-        """The scenario as TOML text (:func:`to_toml` of :meth:`to_data`)."""
-        return to_toml(self.to_data(resolved=resolved))
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
@@ -356,11 +236,17 @@ def load_scenario_data(data: Mapping[str, Any], base_dir: Path | None = None) ->
     sp = t.raw("setpoints", {})
     if not isinstance(sp, Mapping):
         raise ScenarioError(f"setpoints = {sp!r}: expected a table")
+    train = None
+    if t.has("train"):
+        try:
+            train = TrainConfig.from_mapping(t.raw("train"))
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from None
     t.done()
     scenario = Scenario(name=name, description=description, seed=seed, duration_s=dur,
                         plant=plant, controller=controller, tuner=tuner, master=master,
                         network=network, safety=safety, setpoints=copy.deepcopy(dict(sp)),
-                        base_dir=base_dir)
+                        base_dir=base_dir, train=train)
     try:
         scenario.source()  # validates the setpoint table (and the file, if any)
     except SetpointError as exc:
@@ -408,107 +294,3 @@ def describe_fields(obj: Any, prefix: str) -> list[tuple[str, Any, str, str]]:
 
 
 # -- the TOML form ---------------------------------------------------------------------------
-def _spec_data(obj: Any, base: Any, resolved: bool) -> dict[str, Any]:
-    return {f.name: getattr(obj, f.name) for f in fields(obj) if "range" in f.metadata
-            and (resolved or getattr(obj, f.name) != getattr(base, f.name))}
-
-
-def _gains_data(g: Gains) -> dict[str, float]:
-    return {"kp": g.kp, "ki": g.ki, "kd": g.kd}
-
-
-def _prune(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in d.items() if v != {}}
-
-
-def to_data(s: Scenario, resolved: bool = False) -> dict[str, Any]:
-    """See :meth:`Scenario.to_data`."""
-    r = resolved
-    p = s.plant
-    base = PlantParams.for_variant(p.variant)
-    plant: dict[str, Any] = {"variant": p.variant, **_spec_data(p, base, r),
-                             "axial": _spec_data(p.axial, base.axial, r),
-                             "sensor": _spec_data(p.sensor, base.sensor, r)}
-    if p.rotation is not None:
-        plant["rotation"] = _spec_data(p.rotation, base.rotation_axis, True)
-    if p.backlash is not None and base.backlash is not None:
-        plant["backlash"] = _spec_data(p.backlash, base.backlash, r)
-    if p.flexible is not None and base.flexible is not None:
-        plant["flexible"] = _spec_data(p.flexible, base.flexible, r)
-    c, dc = s.controller, ControllerConfig()
-    ctl: dict[str, Any] = _spec_data(c, dc, r)
-    if r or c.gain_bounds != dc.gain_bounds:
-        ctl.update(gain_min=c.gain_bounds.lo, gain_max=c.gain_bounds.hi)
-    for axis in ("axial", "rotation"):
-        g = getattr(c, axis)
-        if r or g != BASE_GAINS:
-            ctl[axis] = _gains_data(g)
-    t, dt = s.tuner, TunerConfig()
-    tuner: dict[str, Any] = {}
-    if r or t.name != dt.name:
-        tuner["name"] = t.name
-    if r or t.bounds != dt.bounds:
-        tuner.update(gain_min=t.bounds.lo, gain_max=t.bounds.hi)
-    if r or t.period_s != dt.period_s:
-        tuner["period_s"] = t.period_s
-    n, dn = s.network, NetworkConfig()
-    net: dict[str, Any] = {k: getattr(n, k) for k in ("state_hz", "domain", "topology")
-                           if r or getattr(n, k) != getattr(dn, k)}
-    none = Impairments().to_mapping()
-    for d in DIRECTIONS:
-        m = n.impairments(d).to_mapping()
-        net[d] = m if r else {k: v for k, v in m.items() if v != none[k]}
-    saf = _spec_data(s.safety, SafetyConfig(), r)
-    if s.safety.safe_gains is not None:
-        saf["safe_gains"] = _gains_data(s.safety.safe_gains)
-    out: dict[str, Any] = {"name": s.name, "description": s.description, "seed": s.seed}
-    if s.duration_s is not None:
-        out["duration_s"] = s.duration_s
-    master = ({"publish_hz": s.master.publish_hz}
-              if r or s.master.publish_hz != MasterConfig().publish_hz else {})
-    out.update(plant=_prune(plant), controller=ctl, tuner=tuner, master=master,
-               network=_prune(net) if not r else net, safety=saf,
-               setpoints=copy.deepcopy(s.setpoints))
-    return out if r else _prune(out)
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return '"' + v.replace('\\', '\\\\').replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, float):
-        return repr(v)  # shortest round-trip form; a scenario holds only finite numbers
-    return str(v)
-
-
-def to_toml(data: Mapping[str, Any]) -> str:
-    """TOML text of scenario data (:meth:`Scenario.to_data`): plain keys first, then one
-    ``[table]`` per nested table. Loading it gives the data back.
-
-    Example:
-        >>> print(to_toml({"seed": 1, "plant": {"variant": "rigid", "axial": {"mass": 40.0}}}))
-        seed = 1
-        <BLANKLINE>
-        [plant]
-        variant = "rigid"
-        <BLANKLINE>
-        [plant.axial]
-        mass = 40.0
-        <BLANKLINE>
-    """
-    out: list[str] = []
-
-    def table(prefix: str, d: Mapping[str, Any]) -> None:
-        plain = [(k, v) for k, v in d.items() if not isinstance(v, Mapping)]
-        if prefix and (plain or not any(isinstance(v, Mapping) for v in d.values())):
-            out.extend(["", f"[{prefix}]"])
-        out.extend(f"{k} = {_toml_value(v)}" for k, v in plain)
-        for k, v in d.items():
-            if isinstance(v, Mapping):
-                table(f"{prefix}.{k}" if prefix else k, v)
-
-    table("", data)
-    return "\n".join(out).lstrip("\n") + "\n"
