@@ -30,6 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from cathlab.viewer import start_group, stop_group
 from master.setpoints import make_source
 from net.telemetry import (
     GAINS_KD,
@@ -124,10 +125,11 @@ def _screenshot_when_loaded(rrd: Path, out: Path, window_size: str, timeout_s: f
     from rerun.experimental import ViewerClient
 
     port = _free_port()
-    viewer = subprocess.Popen([rerun_cli(), str(rrd), "--headless", "--bind", "127.0.0.1",
-                               "--port", str(port), "--window-size", window_size,
-                               "--hide-welcome-screen"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # A process group of its own, stopped whole: nothing of the viewer outlives this call.
+    viewer = start_group([rerun_cli(), str(rrd), "--headless", "--bind", "127.0.0.1",
+                          "--port", str(port), "--window-size", window_size,
+                          "--hide-welcome-screen"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + timeout_s
         client, last = None, None
@@ -152,12 +154,7 @@ def _screenshot_when_loaded(rrd: Path, out: Path, window_size: str, timeout_s: f
         while not out.is_file() and time.monotonic() < deadline:
             time.sleep(0.1)
     finally:
-        viewer.terminate()
-        try:
-            viewer.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            viewer.kill()
-            viewer.wait(timeout=5)
+        stop_group(viewer, grace_s=10)
 
 
 def screenshot_recording(rrd: str | os.PathLike[str], png: str | os.PathLike[str], *,

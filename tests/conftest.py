@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from leaks import no_process_left_behind  # noqa: F401  (session-wide: nothing left running)
 from sim import PlantParams, SensorParams
 
 ROOT = Path(__file__).resolve().parents[1]

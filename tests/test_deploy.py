@@ -15,7 +15,6 @@ import json
 import os
 import re
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -25,6 +24,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+
+from cathlab.viewer import start_group, stop_group
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "compose.yaml"
@@ -402,8 +403,10 @@ class Stack:
         env |= {k: self.local(str(v), mounts) for k, v in (s.get("environment") or {}).items()}
         env["PYTHONUNBUFFERED"] = "1"
         out, err = (self.workdir / f"{name}.out").open("w"), (self.workdir / f"{name}.err").open("w")
-        self.procs[name] = subprocess.Popen(argv, stdout=out, stderr=err, stdin=subprocess.DEVNULL,
-                                            cwd=self.workdir, env=env)
+        # Its own process group: the viewer's `rerun` is a wrapper around a child binary, and
+        # stopping the wrapper alone would leave the viewer running.
+        self.procs[name] = start_group(argv, stdout=out, stderr=err, stdin=subprocess.DEVNULL,
+                                       cwd=self.workdir, env=env)
         return self.procs[name]
 
     def healthy(self, name: str) -> bool:
@@ -433,15 +436,11 @@ class Stack:
         raise AssertionError(f"{name} printed no summary:\n{self.stderr(name)}")
 
     def stop(self) -> None:
+        """SIGTERM each service's process group (nodes first, router last), SIGKILL after 15 s."""
         for name in ("master", "slave", "tuner", "viewer", "router"):
             p = self.procs.get(name)
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(timeout=15)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(timeout=5)
+            if p is not None:
+                stop_group(p, grace_s=15)
 
 
 def _demo(profile: str, tmp_path: Path, env: dict[str, str]) -> Stack:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from cathlab.viewer import start_group, stop_group
 from net.telemetry import (
     GAINS_KP,
     MASTER_SETPOINT,
@@ -376,9 +377,9 @@ def test_viewer_url_streams_to_a_grpc_server_and_file_at_once(tmp_path: Path) ->
     port = _free_port()
     served = tmp_path / "served.rrd"
     # `rerun --save`: a gRPC server that writes what it receives; no viewer, bound to loopback.
-    server = subprocess.Popen([rerun_cli(), "--save", str(served), "--bind", "127.0.0.1",
-                               "--port", str(port)], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
+    server = start_group([rerun_cli(), "--save", str(served), "--bind", "127.0.0.1",
+                          "--port", str(port)], stdout=subprocess.DEVNULL,
+                         stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
@@ -394,8 +395,11 @@ def test_viewer_url_streams_to_a_grpc_server_and_file_at_once(tmp_path: Path) ->
                 tel.scalar(SLAVE_ERROR, k * 1e-3, float(k))
     finally:
         time.sleep(0.3)
-        server.send_signal(signal.SIGINT)
-        server.wait(timeout=10)
+        server.send_signal(signal.SIGINT)  # `--save` writes its footer on SIGINT
+        try:
+            server.wait(timeout=10)
+        finally:
+            stop_group(server)
     verify_recording(tmp_path / "local.rrd")
     for f in (served, tmp_path / "local.rrd"):
         assert read_recording_ids(f) == ["grpc"]

@@ -1,0 +1,25 @@
+"""The command line's error kinds: what ends a command with one line on stderr, and which status.
+
+* :class:`UsageError`: bad input (a value, a path, a name); exit status 2.
+* Runtime failures of a peer (``net.bus.BusConnectError``) exit 1, signals 130 / 143.
+"""
+
+from __future__ import annotations
+
+
+class UsageError(ValueError):
+    """Bad input from the command line: the message names the value and what is allowed."""
+
+
+class Interrupted(Exception):
+    """A run stopped by SIGINT / SIGTERM after cleaning up: the command exits 128 + signal
+    (130 for Ctrl-C, 143 for SIGTERM), the shell's convention."""
+
+    def __init__(self, signum: int) -> None:
+        import signal
+
+        self.signum = signum
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+
+
+__all__ = ["Interrupted", "UsageError"]
