@@ -11,8 +11,12 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	# The CPU build of torch first: an unpinned torch would pull a multi-GB CUDA build.
-	$(BIN)/python -m pip install -q torch==2.13.0
+	# The CPU build of torch first: from PyPI, torch on Linux is the multi-GB CUDA build. The
+	# pin alone is the fallback where the CPU index is unreachable but a local CPU wheel is
+	# configured (pip's find-links), as on our CI machines.
+	$(BIN)/python -m pip install -q --retries 1 torch==2.13.0 \
+		--index-url https://download.pytorch.org/whl/cpu \
+		|| $(BIN)/python -m pip install -q torch==2.13.0
 	$(BIN)/python -m pip install -q -c constraints.txt -e '.[test]'
 	@touch $(STAMP)
 
