@@ -301,6 +301,27 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     return key, parsed
 
 
+def _check_step_ratio(controller: ControllerConfig, plant: PlantParams) -> None:
+    """The control period must be a whole number of physics steps (the plant refuses any other
+    ratio): say so here, naming the key and the rates that work with this plant.timestep."""
+    from sim import substeps
+
+    try:
+        substeps(controller.dt, plant.timestep)
+    except ValueError:
+        base = 1.0 / plant.timestep
+        # Whole-number rates only: a rate typed as 333.333 misses 1000/3 by more than the
+        # plant's tolerance.
+        rates = [base / n for n in range(1, 1001) if (base / n).is_integer()][:8]
+        allowed = (f"{base:g}/n Hz, e.g. {', '.join(f'{r:g}' for r in rates)}" if rates else
+                   f"a rate whose period is a multiple of {plant.timestep * 1e3:g} ms")
+        raise ScenarioError(
+            f"controller.rate_hz = {controller.rate_hz:g}: the control period "
+            f"({controller.dt * 1e3:.6g} ms) must be a whole number of physics steps "
+            f"(plant.timestep = {plant.timestep * 1e3:g} ms); expected {allowed} (or change "
+            "plant.timestep)") from None
+
+
 def load_scenario_data(data: Mapping[str, Any], base_dir: Path | None = None) -> Scenario:
     """Validate a scenario given as a mapping (parsed TOML)."""
     t = _Table(data, "")
@@ -315,6 +336,7 @@ def load_scenario_data(data: Mapping[str, Any], base_dir: Path | None = None) ->
     except ValueError as exc:
         raise ScenarioError(str(exc).replace("PlantParams.", "plant.")) from None
     controller = _controller(t.sub("controller"))
+    _check_step_ratio(controller, plant)
     tuner = _tuner(t.sub("tuner"))
     mt = t.sub("master")
     master = MasterConfig(publish_hz=mt.num("publish_hz", 100.0, 0.1, 10000.0, "Hz"))

@@ -217,7 +217,12 @@ class Policy:
 
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
+    first = text[0] if text else ""
+    if "weights_only" in first or "Weights only load failed" in first:
+        # PyTorch's text goes on to advise weights_only=False, which would run code from the
+        # file: never repeat that advice for a file we refuse to trust.
+        first = "not a plain tensor file (a safe load refuses it)"
+    return f"{type(exc).__name__}: {first}".rstrip(": ")
 
 
 def _expect(cond: bool, path: Path, what: str) -> None:
