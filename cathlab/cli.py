@@ -12,6 +12,7 @@ import os
 import sys
 from pathlib import Path
 
+from cathlab.errors import Interrupted, UsageError
 from cathlab.scenario import Scenario, ScenarioError, describe_fields, load_scenario
 from master import SetpointError
 from net.bus import BusConnectError
@@ -47,7 +48,10 @@ SEED = int_in(0, MAX_SEED)
 
 
 def resolve_scenario(name: str) -> Path:
-    """A path as given, else ``scenarios/NAME.toml`` (cwd first, then the shipped folder)."""
+    """A path as given, else ``scenarios/NAME.toml`` (cwd first, then the shipped folder).
+
+    A bare name that is neither is a :class:`ScenarioError` listing the shipped scenarios,
+    with the closest one suggested."""
     p = Path(name)
     if p.suffix == ".toml" or p.exists():
         return p
@@ -55,6 +59,12 @@ def resolve_scenario(name: str) -> Path:
         cand = base / f"{name}.toml"
         if cand.is_file():
             return cand
+    if "/" not in name and not p.suffix:
+        from cathlab.edge import did_you_mean
+
+        names = sorted(q.stem for q in SHIPPED.glob("*.toml"))
+        raise ScenarioError(f"scenario {name!r} not found{did_you_mean(name, names)} (shipped: "
+                            f"{', '.join(names)}; or give a .toml file)")
     return p
 
 
@@ -102,9 +112,12 @@ def _tuner_for(args: argparse.Namespace, scenario: Scenario):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from cathlab.edge import check_record_path, check_viewer_url
     from cathlab.lockstep import run_lockstep
     from cathlab.processes import open_telemetry
 
+    check_record_path("--record", args.record)
+    check_viewer_url("--viewer", args.viewer)
     scenario = _load(args)
     tuner = _tuner_for(args, scenario)
     with open_telemetry(args, "lockstep", per_role_file=False, send_blueprint=True) as tel:
@@ -126,13 +139,57 @@ def cmd_demo(args: argparse.Namespace) -> int:
         tuner = _tuner_for(args, scenario)
         print(format_table(run_lockstep(scenario, tuner=tuner, seed=args.seed).summary()))
         return 0
+    from cathlab.processes import check_duration, with_impairments
+    from cathlab.realtime import StopFlag
+
+    check_duration(args.duration)
+    _check_demo_flags(args)
+    scenario = _load(args)  # validate before starting anything
+    with_impairments(scenario, args, "slave")  # the slave's view of the network flags
+    web = None
+    if args.web:
+        from cathlab.cli_tools import start_web
+
+        web = start_web(args)
+        args.viewer = web.grpc_url
+        print(f"web viewer: {web.url}", flush=True)
+    try:
+        return _demo_processes(args, scenario, StopFlag(), web)
+    finally:
+        if web is not None:
+            web.stop()
+
+
+def _check_demo_flags(args: argparse.Namespace) -> None:
+    """Every demo flag, before any process starts (a child would find them 10-20 s later)."""
+    from cathlab.edge import (
+        check_nonneg_ms,
+        check_policy,
+        check_probability,
+        check_record_path,
+        check_viewer_url,
+    )
+
+    check_nonneg_ms("--delay-ms", args.delay_ms)
+    check_nonneg_ms("--jitter-ms", args.jitter_ms)
+    check_probability("--loss", args.loss)
+    check_record_path("--record", args.record)
+    check_viewer_url("--viewer", args.viewer)
+    if args.web and args.viewer:
+        raise UsageError("--web and --viewer: give one (--web serves its own viewer)")
+    tuner = args.tuner
+    if tuner is None:
+        tuner = _load(args).tuner.name
+    check_policy(tuner, args.policy)
+
+
+def _demo_processes(args: argparse.Namespace, scenario: Scenario, stop, web) -> int:
+    """Run the demo's processes; ``stop`` (a StopFlag) turns Ctrl-C / SIGTERM into exit
+    130 / 143 after the children are stopped; ``web`` keeps serving after the run."""
     import tempfile
 
     from cathlab.demo import run_demo
-    from cathlab.processes import check_duration
 
-    check_duration(args.duration)
-    scenario = _load(args)  # validate before starting anything
     net_args = []
     for flag in ("delay_ms", "jitter_ms", "loss"):
         v = getattr(args, flag)
@@ -151,9 +208,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
                            duration=args.duration,
                            workdir=Path(tmp), live=sys.stdout.isatty() or args.live,
                            record=Path(args.record) if args.record else None,
-                           viewer=args.viewer)
+                           viewer=args.viewer, stop=stop)
         errors = {c: (Path(tmp) / f"{c}.err").read_text()[-2000:] for c in results}
     master, slave = results.get("master"), results.get("slave")
+    if stop.signal is not None:
+        raise Interrupted(stop.signal)
     if not master or "final_error_mm" not in master:
         print("cathlab: error: the demo did not complete; process logs:", file=sys.stderr)
         for role, text in errors.items():
@@ -174,7 +233,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
               f"slave deadline misses {slave['miss_rate'] * 100:.2f} % "
               f"(lateness p99 {slave['lateness_us_p99']:.0f} us)")
     if args.record:
-        print(f"recording: {args.record}  (open it with: cathlab view {args.record})")
+        print(f"recording: {args.record}  (open it with: cathlab view {args.record}; "
+              f"summary: cathlab info {args.record})")
+    if web is not None:
+        from cathlab.viewer import serve_until_stopped
+
+        return serve_until_stopped(web, "the demo's recording")
     return 0
 
 
@@ -222,18 +286,6 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return importlib.import_module(f"experiments.{args.command}").main(args.rest)
 
 
-def cmd_view(args: argparse.Namespace) -> int:
-    import subprocess
-
-    from net.telemetry import rerun_cli
-
-    path = Path(args.file)
-    if not path.is_file():
-        print(f"cathlab: error: recording not found: {path}", file=sys.stderr)
-        return 2
-    return subprocess.call([rerun_cli(), str(path)])
-
-
 def cmd_tune(args: argparse.Namespace) -> int:
     from cathlab.tuners import default_gains_path, save_gains, tune
 
@@ -248,7 +300,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
         print(f"{axis:9s} kp={g.kp:.6g} ki={g.ki:.6g} kd={g.kd:.6g}")
     for k, v in details.items():
         print(f"{k:9s} {v:.6g}" if isinstance(v, float) else f"{k:9s} {v}")
-    print(f"saved {out}  (cathlab run {args.scenario} --tuner {name} uses it)")
+    if out == default_gains_path(scenario, name):
+        print(f"saved {out}  (cathlab run {args.scenario} --tuner {name} uses it)")
+    else:
+        print(f"saved {out}  (use it: cathlab run {args.scenario} --tuner {name} --gains {out})")
     return 0
 
 
@@ -314,6 +369,10 @@ def cmd_certs(args: argparse.Namespace) -> int:
         print(main_certs(args.dir, force=args.force, dns=args.dns or (), ips=args.ip or ()))
     except CertsError as exc:
         raise ScenarioError(str(exc)) from None
+    except OSError as exc:  # e.g. certs /proc/nope: a folder that cannot be made or written
+        where = exc.filename or args.dir
+        raise UsageError(f"certs DIR {args.dir!r}: cannot write {str(where)!r} "
+                         f"({exc.strerror or exc})") from None
     return 0
 
 
@@ -322,14 +381,20 @@ def build_parser() -> argparse.ArgumentParser:
         prog="cathlab",
         description="Robotic catheter simulator: MuJoCo slave, PID gains tuned by RL, over Zenoh.",
     )
+    from cathlab import __version__
+
+    p.add_argument("--version", action="version", version=f"cathlab {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    from cathlab.cli_tools import complete_scenario
 
     def scenario_args(sp: argparse.ArgumentParser, optional: bool = False) -> None:
         if optional:
-            sp.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
-                            help=f"scenario file or shipped name (default: {DEFAULT_SCENARIO})")
+            a = sp.add_argument("scenario", nargs="?", default=DEFAULT_SCENARIO,
+                                help=f"scenario file or shipped name (default: {DEFAULT_SCENARIO})")
         else:
-            sp.add_argument("scenario", help="scenario file or shipped name (e.g. paper)")
+            a = sp.add_argument("scenario", help="scenario file or shipped name (e.g. paper)")
+        a.completer = complete_scenario  # type: ignore[attr-defined]  (argcomplete)
         sp.add_argument("--set", action="append", metavar="KEY=VALUE",
                         help="override a scenario key, e.g. --set setpoints.count=10 (repeatable)")
 
@@ -363,6 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--live", action="store_true", help="live status line even when not a tty")
     d.add_argument("--record", metavar="FILE.rrd", help="write one Rerun recording of all processes")
     d.add_argument("--viewer", metavar="URL", help="stream to a live Rerun viewer (gRPC URL)")
+    from cathlab.cli_tools import add_tool_commands, add_web_args
+
+    add_web_args(d, "the live run (the viewer keeps serving after the run until Ctrl-C)")
     d.set_defaults(func=cmd_demo)
 
     tr = sub.add_parser("train", help="train the paper's DRL tuner and save a policy file")
@@ -389,9 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"arguments of experiments/{name}.py (see: cathlab {name} --help)")
         ex.set_defaults(func=cmd_experiment, tuner_override=False)
 
-    v = sub.add_parser("view", help="open a Rerun recording in the viewer")
-    v.add_argument("file", help="a .rrd file")
-    v.set_defaults(func=cmd_view)
+    add_tool_commands(sub)  # view, info, nodes, echo, hz
 
     tu = sub.add_parser("tune", help="tune the gains offline (zn, fuzzy, optimal) and save them")
     scenario_args(tu)
@@ -482,12 +548,20 @@ def main(argv: list[str] | None = None) -> int:
 
         return importlib.import_module(f"experiments.{argv[0]}").main(argv[1:])
     parser = build_parser()
+    _autocomplete(parser)
+    unknown = _unknown_command(parser, argv)
+    if unknown:
+        print(f"cathlab: error: {unknown}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ScenarioError, SetpointError, GainError) as exc:
+    except (ScenarioError, SetpointError, GainError, UsageError) as exc:
         print(f"cathlab: error: {exc}", file=sys.stderr)
         return 2
+    except Interrupted as exc:
+        print(f"cathlab: {exc}", file=sys.stderr)
+        return 128 + exc.signum
     except BusConnectError as exc:  # a dead or missing router / peer: not a usage error
         print(f"cathlab: error: {exc}", file=sys.stderr)
         return 1
@@ -497,6 +571,31 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # the reader went away, e.g. `cathlab params | head`: not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return 141
+
+
+def _autocomplete(parser: argparse.ArgumentParser) -> None:
+    """Shell completion (argcomplete): answers and exits when the shell asks, else no-op."""
+    if "_ARGCOMPLETE" not in os.environ:
+        return
+    try:
+        import argcomplete
+    except ImportError:
+        return
+    argcomplete.autocomplete(parser)
+
+
+def _unknown_command(parser: argparse.ArgumentParser, argv: list[str]) -> str | None:
+    """A one-line error with a suggestion when the first word is no command (or ``None``)."""
+    if not argv or argv[0].startswith("-"):
+        return None
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    names = sorted(sub.choices)
+    if argv[0] in names:
+        return None
+    from cathlab.edge import did_you_mean
+
+    return (f"{argv[0]!r} is not a cathlab command{did_you_mean(argv[0], names)} "
+            f"(commands: {', '.join(names)})")
 
 
 if __name__ == "__main__":

@@ -140,19 +140,22 @@ def _status_line(st: State, lat_ms: float) -> str:
 def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner: str | None,
              duration: float, workdir: Path, live: bool = True, record: Path | None = None,
              viewer: str | None = None, tuner_args: list[str] | None = None,
-             ) -> dict[str, dict | None]:
+             stop: StopFlag | None = None) -> dict[str, dict | None]:
     """Run the multi-process demo; return each process' summary (``None`` if it printed none).
 
     With ``record``, every process writes its part of one recording (same recording id, one
-    time origin) and the parts are merged into ``record`` at the end.
+    time origin) and the parts are merged into ``record`` at the end. ``stop`` (default: a new
+    :class:`StopFlag`) ends the run early on SIGINT / SIGTERM; its ``signal`` says which.
     """
     from net.telemetry import merge_recordings, new_recording_id, role_path
 
     demo = Demo(scenario, workdir, overrides, net_args, tuner, duration,
                 tuner_args=list(tuner_args or []), record=record, viewer=viewer,
                 recording_id=new_recording_id(), time_origin=time.monotonic())
-    stop = StopFlag()
+    stop = StopFlag() if stop is None else stop
     demo.start()
+    print(f"router {demo.endpoint}, domain {demo.domain} (look inside: cathlab nodes --connect "
+          f"{demo.endpoint})", flush=True)
     try:
         with ZenohBus(ZenohConfig(mode="client", connect=(demo.endpoint,))) as bus:
             inbox = bus.subscribe(Keys(demo.domain).state)
