@@ -198,7 +198,7 @@ def plot_recording(rrd: str | os.PathLike[str], png: str | os.PathLike[str]) -> 
         ("position (mm)", [MASTER_SETPOINT, SLAVE_SETPOINT_RECEIVED, SLAVE_ACTUAL_CARRIAGE,
                            SLAVE_ACTUAL_TIP]),
         ("error (mm)", [SLAVE_ERROR]),
-        ("gains", [GAINS_KP, GAINS_KI, GAINS_KD]),
+        ("gains: kp N/mm, ki N/(mm s), kd N s/mm", [GAINS_KP, GAINS_KI, GAINS_KD]),
     ]
     for ax, (label, entities) in zip(axes, panels, strict=True):
         for entity in entities:

@@ -58,6 +58,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from experiments import stats as st
+from experiments.provenance import shipped_note, shipped_source_of_curve
 from experiments.reproduce import (
     DEFAULT_POLICY,
     LABELS,
@@ -70,7 +71,7 @@ from experiments.reproduce import (
     training_rows_from,
     write_csv_atomic,
 )
-from experiments.sweep import condition_means
+from experiments.sweep import CI_METHOD, condition_means
 
 #: Episodes the paper's training took (claim 2).
 PAPER_EPISODES = 20
@@ -78,7 +79,7 @@ PAPER_EPISODES = 20
 #: statistical settings. Anything else in report.md is computed from the CSVs.
 REPORT_CONSTANTS = (0.003, 0.0058, 0.012, 0.009, 0.015, 0.011, 0.1, 0.05, 1, 2, 3, 5, 10, 20, 95,
                     100, st.ALPHA, st.CONFIDENCE * 100, st.UNSTABLE_MM, st.CONV_WINDOW,
-                    st.CONV_FACTOR, PAPER_EPISODES)
+                    st.CONV_FACTOR, PAPER_EPISODES, st.MIN_CI_GROUPS)
 CLASSICAL = ("zn", "fuzzy")
 
 
@@ -206,6 +207,16 @@ def comparison_table(comps: Sequence[Comparison], group_name: str, with_verdict:
     return "\n".join(lines)
 
 
+def few_groups_note(n_groups: Sequence[int], what: str) -> list[str]:
+    """A warning line when an interval rests on fewer than ``st.MIN_CI_GROUPS`` groups."""
+    few = min(n_groups, default=st.MIN_CI_GROUPS)
+    if few >= st.MIN_CI_GROUPS:
+        return []
+    return [f"⚠ Only {few} {what} behind some intervals above, fewer than {st.MIN_CI_GROUPS}: "
+            "those CIs are indicative at best (one gives a zero-width interval); run more "
+            f"{what} for a CI worth reading.", ""]
+
+
 def claim1(root: Path, repro: Path | None) -> tuple[str, list[str]]:
     """Verdict and markdown lines of claim 1."""
     lines = ["## Claim (1): the error table", "",
@@ -242,7 +253,8 @@ def claim1(root: Path, repro: Path | None) -> tuple[str, list[str]]:
     context = [c for c in (compare(errors, "drl", b, "trial") for b in ("fixed", "optimal")
                            if b in methods) if c]
     lines += ["Paired per setpoint (same seed, same setpoints), A − B < 0 means DRL is better:", "",
-              comparison_table(comps, "trials"), ""]
+              comparison_table(comps, "trials"), "",
+              *few_groups_note([c.result.n_groups for c in comps + context], "trials")]
     if context:
         lines += ["For context (not part of the claim):", "", comparison_table(context, "trials", False), ""]
     missing = [b for b in CLASSICAL if b not in methods]
@@ -297,6 +309,7 @@ def claim2(root: Path, repro: Path | None) -> tuple[str, list[str]]:
         lines += [f"Verdict: {bold(st.INCONCLUSIVE)}: {why}."]
         return st.INCONCLUSIVE, lines
     rows = read_csv(path)
+    shipped = shipped_source_of_curve(rows)
     y = [float(r["mean_last10_final_error_mm"]) for r in rows]
     term = [r["terminated"] in ("1", "True", "true") for r in rows]
     c = st.convergence(y, term)
@@ -324,6 +337,8 @@ def claim2(root: Path, repro: Path | None) -> tuple[str, list[str]]:
     else:
         v, why = st.INCONCLUSIVE, facts + (": no learning visible" if not learned else
                                            ": too few episodes to tell")
+    if shipped is not None:
+        lines += [shipped_note(shipped), ""]
     lines += [f"Verdict: {bold(v)}: {why}."]
     return v, lines
 
@@ -376,7 +391,7 @@ def claim3(root: Path, sweeps: list[Path]) -> tuple[str, list[str]]:
         conds = sorted({k[3:6] for k in cond if k[1] == topo}, key=lambda c: tuple(map(float, c)))
         head = "| delay (ms) | jitter (ms) | loss | " + " | ".join(
             f"{m}: mean final error (mm) [95 % CI], unstable" for m in methods) + " |"
-        lines += [head, "|" + "---|" * (3 + len(methods))]
+        lines += [f"Intervals: {CI_METHOD}.", "", head, "|" + "---|" * (3 + len(methods))]
         for c in conds:
             cells = []
             for m in methods:
@@ -386,6 +401,7 @@ def claim3(root: Path, sweeps: list[Path]) -> tuple[str, list[str]]:
             lines.append(f"| {fmt_axis(c[0])} | {fmt_axis(c[1])} | {fmt_axis(c[2])} | "
                          + " | ".join(cells) + " |")
         lines.append("")
+        lines += few_groups_note([d["n"] for k, d in cond.items() if k[1] == topo], "seeds")
         if "drl" not in methods:
             continue
         comps_rows = []
@@ -480,6 +496,8 @@ def report(dir: Path) -> Path:
     v1, l1 = claim1(root, repro)
     v2, l2 = claim2(root, repro)
     v3, l3 = claim3(root, sweeps)
+    shipped = any(line.startswith("**From a shipped artefact**") for line in l2)
+    v2_cell = bold(v2) + (" (from a shipped artefact, not this run)" if shipped else "")
     lines = ["# cathlab: what our runs say about the paper's claims", "",
              "Omisore et al., DRL-PID for a robotic catheter system. Every number below is computed from "
              "the CSVs in this folder (the paper's numbers are quoted as printed). Statistics: paired "
@@ -488,7 +506,7 @@ def report(dir: Path) -> Path:
              "| claim | verdict |", "|---|---|",
              f"| (1) DRL's final error is below Ziegler-Nichols' and fuzzy's (0.003 vs 0.012 vs 0.015 mm) | "
              f"{bold(v1)} |",
-             f"| (2) training converges in 20 episodes | {bold(v2)} |",
+             f"| (2) training converges in 20 episodes | {v2_cell} |",
              f"| (3) DRL stays good under communication issues where classical methods fail | {bold(v3)} |",
              "", *l1, "", *l2, "", *l3, "", *transport_check(root, sweeps)]
     path = root / "report.md"

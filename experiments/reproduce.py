@@ -421,6 +421,9 @@ def fig5(path: Path, results: dict[tuple[str, int], dict], methods: Sequence[str
     for m in methods:
         means = [results[(m, k)]["final_mean_mm"] for k in trials if (m, k) in results]
         cx.plot(trials[:len(means)], means, "o-", color=colors[m], label=m, ms=4)
+    from matplotlib.ticker import MaxNLocator
+
+    cx.xaxis.set_major_locator(MaxNLocator(integer=True))  # trials are whole numbers
     cx.set_xlabel("trial (seed)")
     cx.set_ylabel("mean final error (mm)")
     cx.set_yscale("log")

@@ -4,7 +4,7 @@ Everything here is deterministic for a given ``seed`` (bootstrap resampling uses
 ``numpy`` generator; no global RNG), so a report recomputed from the same CSVs prints the same
 numbers.
 
-* :func:`t_ci` - the mean and its two-sided Student-t confidence interval (plots across seeds).
+* :func:`t_ci` - the mean and its two-sided Student-t confidence interval.
 * :func:`bootstrap_mean_ci` - a percentile bootstrap CI of a mean; with ``groups`` it resamples
   whole groups (a *cluster* bootstrap: setpoints of one trial share a trajectory, so they are
   not independent; resampling trials keeps that dependence).
@@ -38,6 +38,10 @@ ALPHA = 0.05
 CONFIDENCE = 0.95
 #: Bootstrap resamples (percentile method).
 N_RESAMPLES = 4000
+#: Below this many independent groups (trials, seeds) a bootstrap CI is not worth its width:
+#: one group gives a zero-width interval, a handful an interval that is too narrow. The report
+#: and the plots say so next to such intervals.
+MIN_CI_GROUPS = 5
 #: A run whose largest tracking error exceeds this (mm) is "unstable" (the env's error limit).
 UNSTABLE_MM = 2.0
 

@@ -254,12 +254,12 @@ def allowed_numbers(root: Path) -> set[str]:
             res = [r for r in read(csvf.parent / "results.csv") if r["transport"] == "lockstep"]
             conds = {(r["topology"], r["method"], r["delay_ms"], r["jitter_ms"], r["loss"]) for r in res}
             for c in conds:
-                v = np.array([float(r["final_mean_mm"]) for r in res
+                v = np.array([float(r["final_mean_mm"]) for r in sorted(res, key=lambda r: int(r["seed"]))
                               if (r["topology"], r["method"], r["delay_ms"], r["jitter_ms"], r["loss"]) == c])
-                half = sps.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size) if v.size > 1 else 0
+                lo, hi = st.bootstrap_mean_ci(v, seed=0)
                 unstable = sum(int(r["unstable"]) for r in res
                                if (r["topology"], r["method"], r["delay_ms"], r["jitter_ms"], r["loss"]) == c)
-                add(v.mean(), v.mean() - half, v.mean() + half, v.size, unstable)
+                add(v.mean(), lo, hi, v.size, unstable)
             unstable_of = {}
             for c in conds:
                 sel = [r for r in res if (r["topology"], r["method"], r["delay_ms"], r["jitter_ms"], r["loss"]) == c]
@@ -319,6 +319,11 @@ def test_report_from_real_outputs(repro_dir, sweep_dir: Path, tmp_path: Path) ->
     # DRL was skipped (no policy) and is not in the small grid: claims 1 and 3 cannot be judged
     assert "Verdict: **inconclusive**: DRL was not run" in md
     assert "Verdict: **inconclusive**: DRL is not in the sweep" in md
+    # nothing was trained: claim 2's curve is the shipped policy's record, and says so
+    assert "(from a shipped artefact, not this run)" in md
+    assert "**From a shipped artefact**: this curve is the training record inside `policies/paper-drl.pt`" in md
+    seeds = len({r["seed"] for r in read(root / "sweep" / "results.csv")})
+    assert (f"⚠ Only {seeds} seeds behind some intervals" in md) == (seeds < st.MIN_CI_GROUPS)
     assert rp.main([str(root)]) == 0
 
 
@@ -370,6 +375,9 @@ def test_report_verdicts_on_synthetic_outputs(tmp_path: Path) -> None:
     assert (tmp_path / "training.csv").is_file()  # the json curve, converted
     assert re.findall(r"^Verdict: \*\*(\w+)\*\*", md, re.M) == ["confirmed", "confirmed", "confirmed"]
     assert "DRL stays good at 2 of 2" in md
+    assert "shipped artefact" not in md          # the curve is this folder's training.json
+    assert "⚠ Only 4 trials behind some intervals above, fewer than 5" in md   # 4 trials
+    assert "seeds behind some intervals" not in md                             # 5 seeds
     # break claim 3: DRL fails where the classical methods fail
     rows = read(tmp_path / "sw" / "results.csv")
     for r in rows:
@@ -385,6 +393,20 @@ def test_number_check_catches_an_invented_number(tmp_path: Path) -> None:
     md = check_report(tmp_path) + "\nDRL error 0.001234 mm, and `paper-v2.pt` is a name\n"
     allowed = allowed_numbers(tmp_path)
     assert [n for n in numbers_in(md) if n not in allowed] == ["0.001234"]
+
+
+def test_sweep_intervals_never_go_below_zero_and_topologies_share_a_scale() -> None:
+    # A skewed error (one seed far out): the t-interval of its mean goes below zero.
+    vals = [0.001, 0.0012, 2.0]
+    assert st.t_ci(vals)[1] < 0
+    rows = [{"transport": "lockstep", "topology": topo, "method": "zn", "delay_ms": "100.0",
+             "jitter_ms": "0.0", "loss": "0.0", "seed": str(i), "final_mean_mm": str(v),
+             "unstable": "0"} for topo, scale in (("slave", 1.0), ("master", 500.0))
+            for i, v in enumerate(np.array(vals) * scale)]
+    cond = sw.condition_means(rows)
+    assert all(d["lo"] >= min(d["values"]) >= 0 and d["hi"] <= max(d["values"]) for d in cond.values())
+    logy, (y0, y1) = sw._shared_limits(cond)
+    assert logy and all(y0 <= d["lo"] and d["hi"] <= y1 for d in cond.values())
 
 
 def test_report_without_outputs_fails_clearly(tmp_path: Path, capsys) -> None:

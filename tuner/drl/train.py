@@ -378,8 +378,18 @@ def save_curves(metrics: list[dict[str, Any]], path_png: str | Path, *, title: s
                       label="mean of last ten windows")
     ax[1, 1].set(title="(d) final error per episode", xlabel="episode", ylabel="|error| (mm)")
     ax[1, 1].legend()
+    from matplotlib.ticker import MaxNLocator, ScalarFormatter
+
     for a in ax.flat:
         a.grid(alpha=0.3)
+        # Episodes are whole numbers: integer ticks only, never an offset like "+1e3".
+        a.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
+        a.set_xlim(0.5, len(metrics) + 0.5)
+    for a in (ax[0, 0], ax[0, 1], ax[1, 0], twin):
+        fmt = ScalarFormatter(useOffset=False)
+        fmt.set_scientific(False)
+        a.yaxis.set_major_formatter(fmt)
+    ax[0, 0].yaxis.set_major_locator(MaxNLocator(integer=True))  # steps are counts too
     if title:
         fig.suptitle(title)
     path = Path(path_png)
