@@ -175,7 +175,7 @@ def format_info(info: RecordingInfo) -> str:
         lines.append(f"  {'ENTITY'.ljust(pw)}  {'KIND'.ljust(kw)}  {'ROWS':>7}  STATIC")
         for e in info.entities:
             lines.append(f"  {e.path.ljust(pw)}  {'/'.join(e.kinds).ljust(kw)}  {e.rows:>7}  "
-                         f"{e.static_rows or ''}")
+                         f"{e.static_rows or ''}".rstrip())
     return "\n".join(lines)
 
 
