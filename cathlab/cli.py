@@ -327,9 +327,12 @@ def cmd_params(args: argparse.Namespace) -> int:
 
 
 def _process_scenario(args: argparse.Namespace, role: str) -> Scenario:
+    from cathlab.edge import check_record_path, check_viewer_url
     from cathlab.processes import check_duration, with_impairments
 
     check_duration(args.duration)
+    check_record_path("--record", args.record)
+    check_viewer_url("--viewer", args.viewer)
     return with_impairments(_load(args), args, role)
 
 

@@ -93,6 +93,8 @@ BAD = [
     (["run", "paper", "--record", "{dir}"], "is a directory (expected a file path ending in .rrd)"),
     (["run", "paper", "--record", "/proc/nope/x.rrd"], "cannot create the folder '/proc/nope'"),
     (["run", "paper", "--viewer", "notaurl"], "--viewer 'notaurl': expected rerun://"),
+    (["slave", "paper", "--record", "{dir}"], "is a directory (expected a file path ending in .rrd)"),
+    (["master", "paper", "--viewer", "notaurl"], "--viewer 'notaurl': expected rerun://"),
     (["run", "paper", "--set", "controller.rate_hz=333"],
      "controller.rate_hz = 333: the control period (3.003 ms) must be a whole number of physics "
      "steps (plant.timestep = 1 ms); expected 1000/n Hz, e.g. 1000, 500, 250"),
