@@ -139,12 +139,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
         tuner = _tuner_for(args, scenario)
         print(format_table(run_lockstep(scenario, tuner=tuner, seed=args.seed).summary()))
         return 0
+    from cathlab.edge import check_demo_flags
     from cathlab.processes import check_duration, with_impairments
     from cathlab.realtime import StopFlag
 
     check_duration(args.duration)
-    _check_demo_flags(args)
     scenario = _load(args)  # validate before starting anything
+    check_demo_flags(args, args.tuner or scenario.tuner.name)
     with_impairments(scenario, args, "slave")  # the slave's view of the network flags
     web = None
     if args.web:
@@ -158,29 +159,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
     finally:
         if web is not None:
             web.stop()
-
-
-def _check_demo_flags(args: argparse.Namespace) -> None:
-    """Every demo flag, before any process starts (a child would find them 10-20 s later)."""
-    from cathlab.edge import (
-        check_nonneg_ms,
-        check_policy,
-        check_probability,
-        check_record_path,
-        check_viewer_url,
-    )
-
-    check_nonneg_ms("--delay-ms", args.delay_ms)
-    check_nonneg_ms("--jitter-ms", args.jitter_ms)
-    check_probability("--loss", args.loss)
-    check_record_path("--record", args.record)
-    check_viewer_url("--viewer", args.viewer)
-    if args.web and args.viewer:
-        raise UsageError("--web and --viewer: give one (--web serves its own viewer)")
-    tuner = args.tuner
-    if tuner is None:
-        tuner = _load(args).tuner.name
-    check_policy(tuner, args.policy)
 
 
 def _demo_processes(args: argparse.Namespace, scenario: Scenario, stop, web) -> int:
@@ -550,9 +528,11 @@ def main(argv: list[str] | None = None) -> int:
         import importlib
 
         return importlib.import_module(f"experiments.{argv[0]}").main(argv[1:])
+    from cathlab.cli_tools import autocomplete, unknown_command
+
     parser = build_parser()
-    _autocomplete(parser)
-    unknown = _unknown_command(parser, argv)
+    autocomplete(parser)
+    unknown = unknown_command(parser, argv)
     if unknown:
         print(f"cathlab: error: {unknown}", file=sys.stderr)
         return 2
@@ -574,31 +554,6 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # the reader went away, e.g. `cathlab params | head`: not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return 141
-
-
-def _autocomplete(parser: argparse.ArgumentParser) -> None:
-    """Shell completion (argcomplete): answers and exits when the shell asks, else no-op."""
-    if "_ARGCOMPLETE" not in os.environ:
-        return
-    try:
-        import argcomplete
-    except ImportError:
-        return
-    argcomplete.autocomplete(parser)
-
-
-def _unknown_command(parser: argparse.ArgumentParser, argv: list[str]) -> str | None:
-    """A one-line error with a suggestion when the first word is no command (or ``None``)."""
-    if not argv or argv[0].startswith("-"):
-        return None
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    names = sorted(sub.choices)
-    if argv[0] in names:
-        return None
-    from cathlab.edge import did_you_mean
-
-    return (f"{argv[0]!r} is not a cathlab command{did_you_mean(argv[0], names)} "
-            f"(commands: {', '.join(names)})")
 
 
 if __name__ == "__main__":

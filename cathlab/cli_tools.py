@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -271,4 +272,29 @@ def _count(text: str) -> int:
     return value
 
 
-__all__ = ["add_tool_commands", "add_web_args", "start_web"]
+def autocomplete(parser: argparse.ArgumentParser) -> None:
+    """Shell completion (argcomplete): answers and exits when the shell asks, else no-op."""
+    if "_ARGCOMPLETE" not in os.environ:
+        return
+    try:
+        import argcomplete
+    except ImportError:
+        return
+    argcomplete.autocomplete(parser)
+
+
+def unknown_command(parser: argparse.ArgumentParser, argv: list[str]) -> str | None:
+    """A one-line error with a suggestion when the first word is no command (or ``None``)."""
+    if not argv or argv[0].startswith("-"):
+        return None
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    names = sorted(sub.choices)
+    if argv[0] in names:
+        return None
+    from cathlab.edge import did_you_mean
+
+    return (f"{argv[0]!r} is not a cathlab command{did_you_mean(argv[0], names)} "
+            f"(commands: {', '.join(names)})")
+
+
+__all__ = ["add_tool_commands", "add_web_args", "autocomplete", "start_web", "unknown_command"]

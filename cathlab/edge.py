@@ -124,5 +124,18 @@ def check_policy(tuner: str | None, policy: Path | None) -> Path | None:
     return policy
 
 
-__all__ = ["check_nonneg_ms", "check_out_path", "check_policy", "check_probability",
+def check_demo_flags(args: object, tuner: str | None) -> None:
+    """Every ``cathlab demo`` flag, before any process starts (a child would find a bad one
+    10-20 s later, after the others had started)."""
+    check_nonneg_ms("--delay-ms", args.delay_ms)
+    check_nonneg_ms("--jitter-ms", args.jitter_ms)
+    check_probability("--loss", args.loss)
+    check_record_path("--record", args.record)
+    check_viewer_url("--viewer", args.viewer)
+    if args.web and args.viewer:
+        raise UsageError("--web and --viewer: give one (--web serves its own viewer)")
+    check_policy(tuner, args.policy)
+
+
+__all__ = ["check_demo_flags", "check_nonneg_ms", "check_out_path", "check_policy", "check_probability",
            "check_record_path", "check_viewer_url", "did_you_mean"]
