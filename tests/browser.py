@@ -9,6 +9,7 @@ viewer's JS handle: ``window._handle`` appears when the app has started and
 
 from __future__ import annotations
 
+import base64
 import shutil
 import tempfile
 import time
@@ -94,10 +95,18 @@ class ViewerPage:
 
     def saved_recording(self) -> bytes | None:
         """The recording the viewer holds, as ``.rrd`` bytes (``None`` while it holds none)."""
-        data = self.page.evaluate(
-            "async () => { try { const b = await window._handle.save_recording();"
-            " return b ? Array.from(b) : null } catch (e) { return null } }")
-        return None if data is None else bytes(data)
+        # Base64 across the bridge: a JSON list of every byte is ~4x larger and slow to move.
+        data = self.page.evaluate("""async () => {
+            let b;
+            try { b = await window._handle.save_recording(); } catch (e) { return null; }
+            if (!b) return null;
+            let s = "";
+            for (let i = 0; i < b.length; i += 0x8000) {
+                s += String.fromCharCode.apply(null, b.subarray(i, i + 0x8000));
+            }
+            return btoa(s);
+        }""")
+        return None if data is None else base64.b64decode(data)
 
     def wait_entities(self, expected: set[str], workdir: Path, timeout_s: float = 60.0,
                       ) -> set[str]:
