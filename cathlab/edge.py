@@ -62,6 +62,22 @@ def check_out_path(flag: str, value: str | os.PathLike[str]) -> Path:
     return p
 
 
+def check_out_dir(flag: str, value: str | os.PathLike[str]) -> Path:
+    """An output folder: made now if missing (with its parents), writable, not a file.
+
+    Example:
+        >>> check_out_dir("--out", "/proc/nope/x")  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        cathlab.errors.UsageError: --out '/proc/nope/x': cannot create the folder '/proc/nope/x' (...)
+    """
+    p = Path(value)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{flag} {str(value)!r}: is a file (expected a folder)")
+    _check_writable_folder(flag, str(value), p)
+    return p
+
+
 def _check_writable_folder(flag: str, value: str, folder: Path) -> None:
     """The folder of an output file: made now if missing (the command would make it a moment
     later anyway), so that any reason it cannot be is reported here, in one line."""
@@ -137,5 +153,5 @@ def check_demo_flags(args: object, tuner: str | None) -> None:
     check_policy(tuner, args.policy)
 
 
-__all__ = ["check_demo_flags", "check_nonneg_ms", "check_out_path", "check_policy", "check_probability",
-           "check_record_path", "check_viewer_url", "did_you_mean"]
+__all__ = ["check_demo_flags", "check_nonneg_ms", "check_out_dir", "check_out_path", "check_policy",
+           "check_probability", "check_record_path", "check_viewer_url", "did_you_mean"]

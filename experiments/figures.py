@@ -1,4 +1,4 @@
-"""Figures for the README, made from real runs: ``python -m experiments.figures [OUT_DIR]``.
+"""Figures for the README, made from real runs: ``cathlab figures [OUT_DIR]``.
 
 ``lockstep_paper.png``: the paper scenario (first 12 setpoints) with the paper's base gains on
 the rigid and the backlash plants - setpoint, carriage and tip position, and the error.
@@ -14,9 +14,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from cathlab.cli import SHIPPED  # noqa: E402
 from cathlab.lockstep import run_lockstep  # noqa: E402
-from cathlab.scenario import load_scenario  # noqa: E402
+from cathlab.scenario import SHIPPED, load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -51,6 +50,7 @@ def lockstep_paper(out: Path) -> Path:
     return path
 
 
-if __name__ == "__main__":
-    out = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "docs" / "img"
-    print(lockstep_paper(out))
+if __name__ == "__main__":  # ``python -m experiments.figures``: a shim onto the command line
+    from cathlab.cli import main as cathlab_main
+
+    sys.exit(cathlab_main(["figures", *sys.argv[1:]]))

@@ -1,6 +1,6 @@
 """A picture of a Rerun recording: the viewer's own screenshot, or a matplotlib fallback.
 
-``python -m experiments.recording_plot [OUT_PNG]`` records a short synthetic run (the slave's
+``cathlab recording-plot [OUT_PNG] [--from FILE.rrd]`` records a short synthetic run (the slave's
 control core on the backlash plant, the paper's Gaussian setpoints, a 100 ms master->slave
 delay, one live gain change) with :class:`net.telemetry.Telemetry`, exactly as a node logs,
 then renders it to ``OUT_PNG`` (default ``docs/img/rerun_demo.png``):
@@ -219,26 +219,21 @@ def plot_recording(rrd: str | os.PathLike[str], png: str | os.PathLike[str]) -> 
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``[OUT_PNG] [--from FILE.rrd]``: picture a given recording (e.g. one made by
-    ``cathlab demo --record``), else a short synthetic one."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    source = None
-    if "--from" in argv:
-        i = argv.index("--from")
-        source = Path(argv[i + 1])
-        del argv[i:i + 2]
-    out = Path(argv[0]) if argv else ROOT / "docs" / "img" / "rerun_demo.png"
+def picture(out: Path, *, source: Path | None = None) -> str:
+    """Picture ``source`` (a recording, e.g. one made by ``cathlab demo --record``; ``None``: a
+    short synthetic one) to ``out``: the viewer's screenshot where it can run, else the
+    matplotlib fallback. Returns a line saying which."""
     with tempfile.TemporaryDirectory() as d:
         rrd = source if source is not None else demo_recording(Path(d) / "demo.rrd")
         try:
             screenshot_recording(rrd, out)
-            print(f"{out}: Rerun viewer screenshot")
+            return f"{out}: Rerun viewer screenshot"
         except (RuntimeError, subprocess.TimeoutExpired) as exc:
             plot_recording(rrd, out)
-            print(f"{out}: matplotlib fallback ({exc})")
-    return 0
+            return f"{out}: matplotlib fallback ({exc})"
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":  # ``python -m experiments.recording_plot``: a shim onto the command line
+    from cathlab.cli import main as cathlab_main
+
+    sys.exit(cathlab_main(["recording-plot", *sys.argv[1:]]))

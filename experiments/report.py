@@ -47,7 +47,6 @@ constants in :data:`REPORT_CONSTANTS`); the tests parse the report and check thi
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import math
@@ -514,26 +513,7 @@ def report(dir: Path) -> Path:
     return path
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """``cathlab report DIR``."""
-    p = argparse.ArgumentParser(prog="cathlab report",
-                                description="Write DIR/report.md: each claim of the paper against the "
-                                "reproduce and sweep outputs in DIR.")
-    p.add_argument("dir", type=Path, help="folder holding the reproduce and/or sweep outputs")
-    return p
+if __name__ == "__main__":  # ``python -m experiments.report``: a shim onto the command line
+    from cathlab.cli import main as cathlab_main
 
-
-def main(argv: list[str] | None = None) -> int:
-    """``cathlab report DIR``: prints the report's path; 2 on bad input."""
-    args = build_parser().parse_args(argv)
-    try:
-        path = report(args.dir)
-    except (ValueError, KeyError, OSError) as exc:
-        print(f"cathlab: error: {exc}", file=sys.stderr)
-        return 2
-    print(path)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cathlab_main(["report", *sys.argv[1:]]))

@@ -40,7 +40,6 @@ lockstep run in a worker), :func:`map_tasks` (a spawn pool, or in-process for on
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import csv
 import json
@@ -87,7 +86,7 @@ def resolve_path(path: str | Path, *, what: str = "file") -> Path:
     """``path`` as given if it exists, else relative to the repository root; a bare scenario
     name (``paper``) or ``scenarios/<name>.toml`` means the shipped scenario. Missing: the path
     as given, absolute."""
-    from cathlab.cli import SHIPPED
+    from cathlab.scenario import SHIPPED
 
     p = Path(path)
     candidates = [p]
@@ -551,52 +550,7 @@ def reproduce(trials: int = 10, setpoints: int = 100, out: Path = Path("results/
     return out
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """``cathlab reproduce [options]``."""
-    from cathlab.cli import int_in
+if __name__ == "__main__":  # ``python -m experiments.reproduce``: a shim onto the command line
+    from cathlab.cli import main as cathlab_main
 
-    p = argparse.ArgumentParser(prog="cathlab reproduce",
-                                description="The paper's evaluation: trials x setpoints ~ "
-                                "N(0.1, 0.05) mm per tuning method, paired by seed.")
-    p.add_argument("--trials", type=int_in(1), default=10, help="trials; trial k uses seed k (default 10)")
-    p.add_argument("--setpoints", type=int_in(1), default=100, help="setpoints per trial (default 100)")
-    p.add_argument("--out", type=Path, default=Path("results/reproduce"),
-                   help="output folder (default results/reproduce)")
-    p.add_argument("--methods", default=",".join(METHODS),
-                   help=f"comma-separated subset of {','.join(METHODS)} (default: all)")
-    p.add_argument("--policy", type=Path, default=DEFAULT_POLICY,
-                   help=f"DRL policy file (default {DEFAULT_POLICY}); missing: drl is skipped")
-    p.add_argument("--scenario", default=DEFAULT_SCENARIO,
-                   help=f"scenario file or shipped name (default {DEFAULT_SCENARIO})")
-    p.add_argument("--jobs", type=int_in(1), default=2, help="worker processes (default 2)")
-    p.add_argument("--optimal-seed", type=int, default=OPTIMAL_SEED,
-                   help=f"held-out seed the optimal gains are tuned on (default {OPTIMAL_SEED})")
-    p.add_argument("--optimal-maxiter", type=int, default=8, help="optimal: DE generations (default 8)")
-    p.add_argument("--optimal-popsize", type=int, default=6,
-                   help="optimal: DE population factor (default 6)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``cathlab reproduce ...``: run, print the table, return 0 (2 on bad input)."""
-    from cathlab.scenario import ScenarioError
-
-    args = build_parser().parse_args(argv)
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    try:
-        out = reproduce(trials=args.trials, setpoints=args.setpoints, out=args.out,
-                        methods=methods, policy=args.policy, scenario=args.scenario,
-                        jobs=args.jobs, optimal_seed=args.optimal_seed,
-                        optimal_maxiter=args.optimal_maxiter, optimal_popsize=args.optimal_popsize,
-                        progress=not args.no_progress)
-    except (ScenarioError, ValueError) as exc:
-        print(f"cathlab: error: {exc}", file=sys.stderr)
-        return 2
-    print((out / "table.md").read_text(), end="")
-    print(f"wrote {out}/results.csv, errors.csv, table.md, fig5.png, meta.json")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cathlab_main(["reproduce", *sys.argv[1:]]))

@@ -16,7 +16,6 @@ plant and method, and each method's ratio to its nominal error) and ``robustness
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import multiprocessing as mp
@@ -25,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cathlab.cli import SHIPPED
+from cathlab.scenario import SHIPPED
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -171,28 +170,7 @@ def plot(out: Path, rows: list[dict], methods: list[str], plants: list[str]) -> 
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from cathlab.cli import int_in
+if __name__ == "__main__":  # ``python -m experiments.robustness``: a shim onto the command line
+    from cathlab.cli import main as cathlab_main
 
-    ap = argparse.ArgumentParser(prog="cathlab robustness", description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=Path("results/robustness"))
-    ap.add_argument("--seeds", type=int_in(1), default=3)
-    ap.add_argument("--setpoints", type=int_in(1), default=20)
-    ap.add_argument("--methods", default="fixed,zn,fuzzy,drl")
-    ap.add_argument("--plants", default=",".join(PLANTS))
-    ap.add_argument("--policy", type=Path, default=ROOT / "policies" / "paper-drl.pt")
-    ap.add_argument("--jobs", type=int_in(1), default=2)
-    args = ap.parse_args(argv)
-    try:
-        out = robustness(args.out, seeds=args.seeds, setpoints=args.setpoints,
-                         methods=tuple(args.methods.split(",")),
-                         plants=tuple(args.plants.split(",")), policy=args.policy, jobs=args.jobs)
-    except ValueError as exc:
-        print(f"cathlab: error: {exc}", file=sys.stderr)
-        return 2
-    print((out / "table.md").read_text())
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(cathlab_main(["robustness", *sys.argv[1:]]))

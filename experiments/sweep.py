@@ -57,7 +57,6 @@ run-level metrics only).
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import os
@@ -634,48 +633,7 @@ def plot_error_vs_delay(rows: list[dict[str, str]], out: Path) -> list[Path]:
     return paths
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """``cathlab sweep [options]``."""
-    from cathlab.cli import int_in
+if __name__ == "__main__":  # ``python -m experiments.sweep``: a shim onto the command line
+    from cathlab.cli import main as cathlab_main
 
-    p = argparse.ArgumentParser(prog="cathlab sweep",
-                                description="Network-impairment sweep: delay x jitter x loss x "
-                                "method x seed x topology, resumable.")
-    p.add_argument("--grid", default="small",
-                   help="grid file or shipped name (small, default; default: small)")
-    p.add_argument("--out", type=Path, help="output folder (default results/sweep-<grid name>)")
-    p.add_argument("--jobs", type=int_in(1), default=2, help="worker processes (default 2)")
-    p.add_argument("--ray", metavar="ADDRESS",
-                   help="run lockstep cells on a Ray cluster (e.g. auto, ray://host:10001; local "
-                   "starts one here); needs `pip install ray`")
-    p.add_argument("--transport", choices=TRANSPORTS, default="lockstep",
-                   help="lockstep (virtual clock, default) or zenoh (real processes; use --only)")
-    p.add_argument("--only", action="append", metavar="KEY=V[,KEY=V]",
-                   help="run only cells matching (repeatable: any), e.g. method=fixed,delay_ms=100,seed=0")
-    p.add_argument("--record-cells", action="append", metavar="KEY=V[,KEY=V]",
-                   help="write a Rerun recording OUT/recordings/<cell>.rrd of matching cells")
-    p.add_argument("--no-resume", action="store_true", help="start over (delete OUT's CSVs first)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``cathlab sweep ...``: returns 0, or 2 on bad input (one line on stderr)."""
-    from cathlab.scenario import ScenarioError
-
-    args = build_parser().parse_args(argv)
-    try:
-        g = load_grid(args.grid)
-        out = args.out or Path("results") / f"sweep-{g.name}"
-        path = sweep(g, out, jobs=args.jobs, ray=args.ray, transport=args.transport,
-                     resume=not args.no_resume, progress=not args.no_progress, only=args.only,
-                     record_cells=args.record_cells)
-    except (ScenarioError, GridError, ValueError, RuntimeError) as exc:
-        print(f"cathlab: error: {exc}", file=sys.stderr)
-        return 2
-    print(f"wrote {path} and {path.parent}/error_vs_delay_*.png")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(cathlab_main(["sweep", *sys.argv[1:]]))

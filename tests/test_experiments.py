@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
+from cathlab.cli import main as cathlab_main
 from cathlab.lockstep import run_lockstep
 from cathlab.scenario import load_scenario
 from cathlab.tuners import build_tuner, tune
@@ -167,12 +168,12 @@ def test_sweep_filters_records_and_runs_drl(tmp_path: Path) -> None:
 def test_bad_grid_and_missing_ray_fail_clearly(tmp_path: Path, capsys) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('delay_ms = [0]\nmethods = ["magic"]\n')
-    assert sw.main(["--grid", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert cathlab_main(["sweep", "--grid", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "methods" in capsys.readouterr().err
     try:
         import ray  # noqa: F401
     except ImportError:
-        assert sw.main(["--grid", "small", "--out", str(tmp_path / "r"), "--ray", "auto",
+        assert cathlab_main(["sweep", "--grid", "small", "--out", str(tmp_path / "r"), "--ray", "auto",
                         "--no-progress"]) == 2
         assert "pip install ray" in capsys.readouterr().err
 
@@ -324,7 +325,7 @@ def test_report_from_real_outputs(repro_dir, sweep_dir: Path, tmp_path: Path) ->
     assert "**From a shipped artefact**: this curve is the training record inside `policies/paper-drl.pt`" in md
     seeds = len({r["seed"] for r in read(root / "sweep" / "results.csv")})
     assert (f"⚠ Only {seeds} seeds behind some intervals" in md) == (seeds < st.MIN_CI_GROUPS)
-    assert rp.main([str(root)]) == 0
+    assert cathlab_main(["report", str(root)]) == 0
 
 
 def _synthetic(root: Path) -> None:
@@ -410,7 +411,7 @@ def test_sweep_intervals_never_go_below_zero_and_topologies_share_a_scale() -> N
 
 
 def test_report_without_outputs_fails_clearly(tmp_path: Path, capsys) -> None:
-    assert rp.main([str(tmp_path)]) == 2
+    assert cathlab_main(["report", str(tmp_path)]) == 2
     assert "no reproduce or sweep output" in capsys.readouterr().err
 
 

@@ -26,14 +26,17 @@ from cathlab.scenario.reader import (
     load_scenario_text,
     parse_assignment,
 )
+from cathlab.scenario.shipped import DEFAULT_SCENARIO, SHIPPED, resolve_scenario, shipped_names
 from cathlab.scenario.train import TrainConfig, apply_draw
 from cathlab.scenario.writer import to_data, to_toml
 
 __all__ = [
+    "DEFAULT_SCENARIO",
     "DIRECTIONS",
     "MasterConfig",
     "NetworkConfig",
     "Scenario",
+    "SHIPPED",
     "ScenarioError",
     "TrainConfig",
     "TunerConfig",
@@ -43,6 +46,8 @@ __all__ = [
     "load_scenario_data",
     "load_scenario_text",
     "parse_assignment",
+    "resolve_scenario",
+    "shipped_names",
     "to_data",
     "to_toml",
 ]

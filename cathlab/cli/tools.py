@@ -1,5 +1,5 @@
-"""The researcher's tools of the ``cathlab`` command line: ``view``, ``info``, ``nodes``,
-``echo`` and ``hz``, and the ``--web`` flags ``demo`` shares with ``view``.
+"""``cathlab view | info | nodes | echo | hz``: the researcher's tools, the ``--web`` flags
+``demo`` shares with ``view``, and the shell completion of scenarios, recordings and keys.
 
 Each ``cmd_*`` is thin: the work lives in :mod:`cathlab.viewer`, :mod:`cathlab.info` and
 :mod:`cathlab.introspect`; bad input raises :class:`cathlab.errors.UsageError` (exit 2).
@@ -42,7 +42,6 @@ def _positive(text: str) -> float:
 
 def _complete_files(prefix: str, suffixes: tuple[str, ...]) -> list[str]:
     import glob
-    import os
 
     out = []
     for path in glob.glob(os.path.expanduser(prefix) + "*"):
@@ -55,8 +54,9 @@ def _complete_files(prefix: str, suffixes: tuple[str, ...]) -> list[str]:
 
 def complete_scenario(prefix: str, **_: object) -> list[str]:
     """Shell completion (argcomplete) of a scenario: shipped names and .toml files."""
-    shipped = sorted(p.stem for p in (Path(__file__).resolve().parent / "scenarios").glob("*.toml"))
-    return [n for n in shipped if n.startswith(prefix)] + _complete_files(prefix, (".toml",))
+    from cathlab.scenario import shipped_names
+
+    return [n for n in shipped_names() if n.startswith(prefix)] + _complete_files(prefix, (".toml",))
 
 
 def complete_rrd(prefix: str, **_: object) -> list[str]:
@@ -211,8 +211,8 @@ def cmd_hz(args: argparse.Namespace) -> int:
     return 0 if total.messages else 1
 
 
-def add_tool_commands(sub: argparse._SubParsersAction) -> None:
-    """The subparsers of this module's commands."""
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """The subparsers of ``view``, ``info``, ``nodes``, ``echo`` and ``hz``."""
     v = sub.add_parser("view", help="open a Rerun recording: a native window, or --web in a browser")
     v.add_argument("file", metavar="FILE.rrd", help="a Rerun recording").completer = complete_rrd
     add_web_args(v, "the recording")
@@ -272,29 +272,4 @@ def _count(text: str) -> int:
     return value
 
 
-def autocomplete(parser: argparse.ArgumentParser) -> None:
-    """Shell completion (argcomplete): answers and exits when the shell asks, else no-op."""
-    if "_ARGCOMPLETE" not in os.environ:
-        return
-    try:
-        import argcomplete
-    except ImportError:
-        return
-    argcomplete.autocomplete(parser)
-
-
-def unknown_command(parser: argparse.ArgumentParser, argv: list[str]) -> str | None:
-    """A one-line error with a suggestion when the first word is no command (or ``None``)."""
-    if not argv or argv[0].startswith("-"):
-        return None
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    names = sorted(sub.choices)
-    if argv[0] in names:
-        return None
-    from cathlab.edge import did_you_mean
-
-    return (f"{argv[0]!r} is not a cathlab command{did_you_mean(argv[0], names)} "
-            f"(commands: {', '.join(names)})")
-
-
-__all__ = ["add_tool_commands", "add_web_args", "autocomplete", "start_web", "unknown_command"]
+__all__ = ["add_commands", "add_web_args", "complete_rrd", "complete_scenario", "start_web"]

@@ -1,0 +1,239 @@
+"""``cathlab reproduce | sweep | report | robustness | figures | recording-plot``: the
+experiments' command lines.
+
+The experiments sit above ``cathlab`` in the layers (``experiments`` imports ``cathlab``, never
+the reverse; checked by lint-imports), so this module declares their flags and reaches each one
+only through :func:`importlib.import_module` in :func:`cmd_experiment`, when the command runs:
+the one place the command line calls into ``experiments``. An experiment module holds no
+argument parsing: it offers a typed function (keyword arguments) that the command calls.
+
+Options an experiment's function has a default for are left out of the call unless given
+(``argparse.SUPPRESS``), so that default is the only one; the ``(default X)`` of each help text
+is checked against the function's signature by the tests.
+
+Adding an experiment: a function ``add_X(parser)`` declaring its flags, a function
+``run_X(module, options) -> int`` making the call and printing what it wrote, and a row in
+:data:`EXPERIMENTS`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from cathlab.cli.common import int_in, show_progress
+from cathlab.errors import UsageError
+
+
+def _csv(text: str) -> list[str]:
+    """``a,b, c`` -> ``['a', 'b', 'c']`` (an argparse ``type``)."""
+    items = [s.strip() for s in text.split(",") if s.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a comma-separated list")
+    return items
+
+
+def _out_dir(flag: str, options: dict[str, Any]) -> None:
+    """An output folder, checked (made if missing) before the experiment starts anything."""
+    if "out" in options:
+        from cathlab.edge import check_out_dir
+
+        options["out"] = check_out_dir(flag, options["out"])
+
+
+# -- reproduce ---------------------------------------------------------------------------------
+def add_reproduce(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--trials", type=int_in(1), help="trials; trial k uses seed k (default 10)")
+    p.add_argument("--setpoints", type=int_in(1), help="setpoints per trial (default 100)")
+    p.add_argument("--out", type=Path, help="output folder (default results/reproduce)")
+    p.add_argument("--methods", type=_csv, metavar="M[,M]",
+                   help="comma-separated subset of drl,zn,fuzzy,fixed,optimal (default: all)")
+    p.add_argument("--policy", type=Path, metavar="FILE",
+                   help="DRL policy file (default policies/paper-drl.pt); missing: drl is skipped")
+    p.add_argument("--scenario", help="scenario file or shipped name (default scenarios/paper.toml)")
+    p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
+    p.add_argument("--optimal-seed", type=int_in(0),
+                   help="held-out seed the optimal gains are tuned on (default 1000)")
+    p.add_argument("--optimal-maxiter", type=int_in(1), help="optimal: DE generations (default 8)")
+    p.add_argument("--optimal-popsize", type=int_in(1),
+                   help="optimal: DE population factor (default 6)")
+
+
+def run_reproduce(mod: ModuleType, options: dict[str, Any]) -> int:
+    _out_dir("--out", options)
+    out = mod.reproduce(**options)
+    print((out / "table.md").read_text(), end="")
+    print(f"wrote {out}/results.csv, errors.csv, table.md, fig5.png, meta.json")
+    return 0
+
+
+# -- sweep -------------------------------------------------------------------------------------
+def add_sweep(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--grid", default="small",
+                   help="grid file or shipped name (small, default; default: small)")
+    p.add_argument("--out", type=Path, help="output folder (default results/sweep-<grid name>)")
+    p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="run lockstep cells on a Ray cluster (e.g. auto, ray://host:10001; local "
+                   "starts one here); needs `pip install ray`")
+    p.add_argument("--transport", choices=("lockstep", "zenoh"),
+                   help="lockstep (virtual clock, default) or zenoh (real processes; use --only)")
+    p.add_argument("--only", action="append", metavar="KEY=V[,KEY=V]",
+                   help="run only cells matching (repeatable: any), e.g. method=fixed,delay_ms=100,seed=0")
+    p.add_argument("--record-cells", action="append", metavar="KEY=V[,KEY=V]",
+                   help="write a Rerun recording OUT/recordings/<cell>.rrd of matching cells")
+    p.add_argument("--no-resume", dest="resume", action="store_false",
+                   help="start over (delete OUT's CSVs first)")
+
+
+def run_sweep(mod: ModuleType, options: dict[str, Any]) -> int:
+    grid = mod.load_grid(options.pop("grid"))
+    options.setdefault("out", Path("results") / f"sweep-{grid.name}")
+    _out_dir("--out", options)
+    path = mod.sweep(grid, **options)
+    print(f"wrote {path} and {path.parent}/error_vs_delay_*.png")
+    return 0
+
+
+# -- report ------------------------------------------------------------------------------------
+def add_report(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dir", type=Path, help="folder holding the reproduce and/or sweep outputs")
+
+
+def run_report(mod: ModuleType, options: dict[str, Any]) -> int:
+    print(mod.report(options["dir"]))
+    return 0
+
+
+# -- robustness --------------------------------------------------------------------------------
+def add_robustness(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("results/robustness"),
+                   help="output folder (default results/robustness)")
+    p.add_argument("--seeds", type=int_in(1), help="seeds per plant and method (default 3)")
+    p.add_argument("--setpoints", type=int_in(1), help="setpoints per run (default 20)")
+    p.add_argument("--methods", type=_csv, metavar="M[,M]",
+                   help="comma-separated tuners (default fixed,zn,fuzzy,drl)")
+    p.add_argument("--plants", type=_csv, metavar="P[,P]",
+                   help="comma-separated plant changes (default: all; see experiments/robustness.py)")
+    p.add_argument("--policy", type=Path, metavar="FILE",
+                   help="DRL policy file (default policies/paper-drl.pt); missing: drl is skipped")
+    p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
+
+
+def run_robustness(mod: ModuleType, options: dict[str, Any]) -> int:
+    _out_dir("--out", options)
+    for key in ("methods", "plants"):
+        if key in options:
+            options[key] = tuple(options[key])
+    out = mod.robustness(options.pop("out"), **options)
+    print((out / "table.md").read_text())
+    return 0
+
+
+# -- the README's pictures ---------------------------------------------------------------------
+def add_figures(p: argparse.ArgumentParser) -> None:
+    p.add_argument("out", type=Path, nargs="?", metavar="OUT_DIR", help="output folder (default docs/img)")
+
+
+def run_figures(mod: ModuleType, options: dict[str, Any]) -> int:
+    from cathlab.edge import check_out_dir
+
+    print(mod.lockstep_paper(check_out_dir("OUT_DIR", options.get("out") or mod.ROOT / "docs" / "img")))
+    return 0
+
+
+def add_recording_plot(p: argparse.ArgumentParser) -> None:
+    p.add_argument("out", type=Path, nargs="?", metavar="OUT_PNG",
+                   help="picture to write (default docs/img/rerun_demo.png)")
+    p.add_argument("--from", dest="source", type=Path, metavar="FILE.rrd",
+                   help="picture this recording (e.g. one made by cathlab demo --record) instead "
+                   "of a short synthetic run")
+
+
+def run_recording_plot(mod: ModuleType, options: dict[str, Any]) -> int:
+    from cathlab.edge import check_out_path
+
+    out = check_out_path("OUT_PNG", options.get("out") or mod.ROOT / "docs" / "img" / "rerun_demo.png")
+    source = options.get("source")
+    if source is not None:
+        from cathlab.viewer import check_recording
+
+        source = check_recording(source)
+    print(mod.picture(out, source=source))
+    return 0
+
+
+# -- the table ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment command: ``experiments.<module>``, its flags and its call."""
+
+    module: str
+    help: str
+    add_args: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[ModuleType, dict[str, Any]], int]
+    #: Whether the command draws a progress bar (``--no-progress`` turns it off).
+    progress: bool = False
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "reproduce": Experiment(
+        "reproduce", "the paper's table: 100 setpoints x 10 trials for drl, zn, fuzzy, fixed, optimal",
+        add_reproduce, run_reproduce, progress=True),
+    "sweep": Experiment(
+        "sweep", "delay x jitter x loss x method x seed grid, both topologies, resumable",
+        add_sweep, run_sweep, progress=True),
+    "report": Experiment(
+        "report", "a markdown report of reproduce and sweep results with verdicts per claim",
+        add_report, run_report),
+    "robustness": Experiment(
+        "robustness", "the same tuners on perturbed plants (mass, damping, friction, backlash, "
+        "flexible)", add_robustness, run_robustness),
+    "figures": Experiment(
+        "figures", "the README's lockstep figure, made from real runs (docs/img/lockstep_paper.png)",
+        add_figures, run_figures),
+    "recording-plot": Experiment(
+        "recording_plot", "a picture of a Rerun recording: the viewer's screenshot, or a "
+        "matplotlib fallback (docs/img/rerun_demo.png)", add_recording_plot, run_recording_plot),
+}
+
+#: Errors an experiment raises for bad input (a grid, a method, a folder without outputs): one
+#: line, exit 2.
+_USAGE_ERRORS = (ValueError, KeyError, OSError, RuntimeError)
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    """Run ``args.command``'s experiment: import its module now (never at import time: the
+    layers put experiments above cathlab) and call its typed function with the given options."""
+    exp = EXPERIMENTS[args.command]
+    options = {k: v for k, v in vars(args).items() if k not in ("command", "func")}
+    if exp.progress:
+        options["progress"] = show_progress(quiet=options.pop("no_progress", False))
+    module = importlib.import_module(f"experiments.{exp.module}")
+    try:
+        return exp.run(module, options)
+    except UsageError:
+        raise
+    except _USAGE_ERRORS as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        raise UsageError(str(message)) from None
+
+
+def add_commands(sub: argparse._SubParsersAction) -> None:
+    """One subparser per row of :data:`EXPERIMENTS`."""
+    for name, exp in EXPERIMENTS.items():
+        p = sub.add_parser(name, help=exp.help, description=exp.help,
+                           argument_default=argparse.SUPPRESS)
+        exp.add_args(p)
+        if exp.progress:
+            p.add_argument("--no-progress", action="store_true",
+                           help="no progress bar (there is none either when not on a terminal)")
+        p.set_defaults(func=cmd_experiment)
+
+
+__all__ = ["EXPERIMENTS", "Experiment", "add_commands", "cmd_experiment"]
