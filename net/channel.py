@@ -41,7 +41,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -84,6 +84,12 @@ def _check_outages(value: Any) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
+def _doc(default: Any, unit: str, why: str) -> Any:
+    """A field with its unit and meaning (``cathlab params`` lists them; ranges are checked in
+    ``__post_init__``)."""
+    return field(default=default, metadata={"unit": unit, "doc": why})
+
+
 @dataclass(frozen=True, kw_only=True)
 class Impairments:
     """One direction's network impairment profile; validated at construction.
@@ -100,18 +106,26 @@ class Impairments:
         ValueError: Impairments.loss = 1.5: expected a finite float in [0, 1]
     """
 
-    delay_s: float = 0.0
-    jitter_s: float = 0.0
-    jitter_dist: str = "uniform"
-    pareto_shape: float = 3.0
-    loss: float = 0.0
-    ge_p_good_to_bad: float = 0.0
-    ge_p_bad_to_good: float = 1.0
-    ge_loss_bad: float = 1.0
-    ge_loss_good: float = 0.0
-    duplicate: float = 0.0
-    reorder: float = 0.0
-    outages: tuple[tuple[float, float], ...] = ()
+    delay_s: float = _doc(0.0, "s", "one-way delay (step 4); the paper's network: 0.1 s")
+    jitter_s: float = _doc(0.0, "s", "spread of the delay, drawn per message from jitter_dist "
+                           "(reorders messages); the paper's network: 0.01 s")
+    jitter_dist: str = _doc("uniform", "", "delay +- jitter uniformly, N(delay, jitter), or "
+                            "delay + jitter * Lomax(pareto_shape): one of uniform, normal, pareto")
+    pareto_shape: float = _doc(3.0, "", "tail of the pareto jitter, in (1, 100]: mean extra "
+                               "delay jitter / (shape - 1)")
+    loss: float = _doc(0.0, "", "Bernoulli loss probability per message (step 3)")
+    ge_p_good_to_bad: float = _doc(0.0, "", "Gilbert-Elliott bursty loss: probability per "
+                                   "message of the link going good -> bad (0: never)")
+    ge_p_bad_to_good: float = _doc(1.0, "", "Gilbert-Elliott: probability per message of "
+                                   "bad -> good (the mean burst lasts 1 / this messages)")
+    ge_loss_bad: float = _doc(1.0, "", "Gilbert-Elliott: loss probability in the bad state")
+    ge_loss_good: float = _doc(0.0, "", "Gilbert-Elliott: loss probability in the good state")
+    duplicate: float = _doc(0.0, "", "probability that a message arrives twice, each copy with "
+                            "its own delay")
+    reorder: float = _doc(0.0, "", "probability that a message skips the delay and overtakes "
+                          "those in flight (netem's reorder)")
+    outages: tuple[tuple[float, float], ...] = _doc((), "s", "windows [start, end) of the "
+                                                    "receiver's clock in which nothing arrives")
 
     def __post_init__(self) -> None:
         def put(name: str, value: Any) -> None:

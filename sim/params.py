@@ -230,9 +230,12 @@ class SensorParams:
 class PlantParams:
     """The whole slave device: axes, optional backlash tip or flexible catheter, sensors, step."""
 
-    variant: str = "rigid"
+    variant: str = field(default="rigid", metadata={
+        "unit": "", "doc": "the device: rigid, friction (Coulomb friction on the carriage), "
+        "backlash (a dead band between carriage and tip) or flexible (a catheter in a bent vessel)"})
     axial: AxisParams = field(default_factory=AxisParams)
-    rotation: AxisParams | None = None
+    rotation: AxisParams | None = field(default=None, metadata={
+        "doc": "rotation axis (default: the axial model mapped mm -> degree)"})
     backlash: BacklashParams | None = None
     sensor: SensorParams = field(default_factory=SensorParams)
     timestep: float = spec(

@@ -21,7 +21,7 @@ Example:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 from sim import Plant, PlantParams
 from sim.params import check_fields, spec
@@ -43,9 +43,13 @@ class ControllerConfig:
 
     PREFIX = "controller"
     rate_hz: float = spec(1000.0, 1.0, 20000.0, "Hz", "control rate of the slave's PID loop")
-    axial: Gains = BASE_GAINS
-    rotation: Gains = BASE_GAINS
-    gain_bounds: GainBounds = GainBounds(0.01, 10.0)
+    axial: Gains = field(default=BASE_GAINS, metadata={
+        "doc": "the axial PID's start gains (the paper's base gains 1.2, 1.0, 0.01)"})
+    rotation: Gains = field(default=BASE_GAINS, metadata={
+        "doc": "the rotation PID's start gains (it works in degrees)",
+        "units": {"kp": "N m/deg", "ki": "N m/(deg s)", "kd": "N m s/deg"}})
+    gain_bounds: GainBounds = field(default=GainBounds(0.01, 10.0), metadata={
+        "doc": "gains the slave accepts from a tuner (it refuses any other set, whole)"})
     d_scale: float = spec(D_SCALE, 0.0, 10.0, "", "the paper's D-term scale (Eq. 3: 0.1)")
     d_filter_tau: float = spec(5e-3, 0.0, 1.0, "s", "first-order filter of the derivative")
     control_delay_ticks: int = spec(1, 0, 1, "ticks", "output of tick k applied at tick k+1 "

@@ -27,7 +27,7 @@ Example:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 #: The paper's D-term scale ("further scaled with a factor of 0.1 to increase stability").
 D_SCALE = 0.1
@@ -41,8 +41,8 @@ class GainError(ValueError):
 class GainBounds:
     """Inclusive bounds [lo, hi] that every gain of a set must lie in (paper: [1e-2, 1.0])."""
 
-    lo: float = 1e-2
-    hi: float = 1.0
+    lo: float = field(default=1e-2, metadata={"doc": "the lowest gain (kp, ki, kd) allowed"})
+    hi: float = field(default=1.0, metadata={"doc": "the highest gain (kp, ki, kd) allowed"})
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lo) and math.isfinite(self.hi) and 0.0 <= self.lo < self.hi):
@@ -70,9 +70,9 @@ class GainBounds:
 class Gains:
     """One PID gain set in controller units (axial: kp N/mm, ki N/(mm s), kd N s/mm)."""
 
-    kp: float
-    ki: float
-    kd: float
+    kp: float = field(metadata={"unit": "N/mm", "doc": "proportional gain"})
+    ki: float = field(metadata={"unit": "N/(mm s)", "doc": "integral gain"})
+    kd: float = field(metadata={"unit": "N s/mm", "doc": "derivative gain (applied times d_scale)"})
 
     def as_tuple(self) -> tuple[float, float, float]:
         return (self.kp, self.ki, self.kd)

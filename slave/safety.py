@@ -28,7 +28,7 @@ Example:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from sim.params import check_fields, spec
 from slave.pid import Gains
@@ -50,7 +50,8 @@ class SafetyConfig:
         100.0, 1e-6, 1e9, "/s", "gain units per second: far above any tuner here, it stops a "
         "tuner slamming gains across the range every tick (0.01 <-> 10 at 1 kHz: 1e4 /s)")
     tuner_timeout_s: float = spec(3.0, 0.01, 3600, "s", "no gains this long: the tuner is lost")
-    safe_gains: Gains | None = None
+    safe_gains: Gains | None = field(default=None, metadata={
+        "doc": "gains the slave falls back to when the tuner is lost (default: keep the last)"})
 
     def __post_init__(self) -> None:
         check_fields(self)

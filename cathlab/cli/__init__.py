@@ -7,7 +7,7 @@ contract), one module per kind of command.
 :mod:`.run`                 run, demo, train, tune
 :mod:`.experiments`         reproduce, sweep, report, robustness, figures, recording-plot
 :mod:`.tools`               view, info, nodes, echo, hz
-:mod:`.scenario`            scenarios, params
+:mod:`.scenario`            scenarios, params, config
 :mod:`.processes`           slave, master, tuner, router, certs
 ==========================  ======================================================================
 """

@@ -25,7 +25,7 @@ COMMAND_MODULES = (
     "cathlab.cli.run",          # run, demo, train, tune
     "cathlab.cli.experiments",  # reproduce, sweep, report, robustness, figures, recording-plot
     "cathlab.cli.tools",        # view, info, nodes, echo, hz
-    "cathlab.cli.scenario",     # scenarios, params
+    "cathlab.cli.scenario",     # scenarios, params, config
     "cathlab.cli.processes",    # slave, master, tuner, router, certs
 )
 

@@ -19,6 +19,7 @@ from cathlab.scenario.configs import (
     ScenarioError,
     TunerConfig,
 )
+from cathlab.scenario.describe import TABLES, Param, describe
 from cathlab.scenario.reader import (
     describe_fields,
     load_scenario,
@@ -34,13 +35,16 @@ __all__ = [
     "DEFAULT_SCENARIO",
     "DIRECTIONS",
     "MasterConfig",
+    "Param",
     "NetworkConfig",
     "Scenario",
     "SHIPPED",
     "ScenarioError",
+    "TABLES",
     "TrainConfig",
     "TunerConfig",
     "apply_draw",
+    "describe",
     "describe_fields",
     "load_scenario",
     "load_scenario_data",

@@ -17,6 +17,7 @@ from cathlab.scenario.train import TrainConfig
 from master.setpoints import SetpointSource, make_source, setpoint_keys
 from net import Impairments
 from sim import PlantParams
+from sim.params import spec
 from slave import ControllerConfig, GainBounds
 from slave.safety import SafetyConfig
 
@@ -25,20 +26,33 @@ class ScenarioError(ValueError):
     """A scenario that cannot be run: the message names the key, the value and what is allowed."""
 
 
+def note(default: Any, why: str, unit: str = "") -> Any:
+    """A field that is not a number in a range (a name, a choice, a table), with its meaning:
+    the documented metadata of :func:`sim.params.spec` without the range."""
+    return field(default=default, metadata={"unit": unit, "doc": why})
+
+
 @dataclass(frozen=True)
 class TunerConfig:
-    """Which tuner sets the gains, its tuning range (the paper's [1e-2, 1.0]) and period."""
+    """Which tuner sets the gains, its tuning range (the paper's [1e-2, 1.0]) and period. Each
+    field's unit and reason is declared here (the ``[tuner]`` table reads the ranges)."""
 
-    name: str = "fixed"
-    bounds: GainBounds = GainBounds(0.01, 1.0)
-    period_s: float = 1.0
+    name: str = note("fixed", "which tuner sets the gains: fixed (the start gains), zn "
+                     "(Ziegler-Nichols relay autotune), fuzzy (49-rule self-tuning), optimal "
+                     "(differential evolution on IAE), drl (the paper's DQN agent, live)")
+    bounds: GainBounds = note(GainBounds(0.01, 1.0), "the range the tuner may set gains in "
+                              "(the paper's [1e-2, 1.0])")
+    period_s: float = spec(1.0, 0.0, 3600.0, "s", "time between two gain decisions of a live "
+                           "tuner: the paper's agent acts once per held setpoint (1 s)",
+                           lo_open=True)
 
 
 @dataclass(frozen=True)
 class MasterConfig:
     """Operator side: how often setpoints are sent."""
 
-    publish_hz: float = 100.0
+    publish_hz: float = spec(100.0, 0.1, 10000.0, "Hz", "setpoint messages per second: a "
+                             "haptic master sends at 100 Hz-1 kHz; the slave holds the last one")
 
 
 #: The four directions of the network, each with its own impairment profile.
@@ -49,16 +63,24 @@ DIRECTIONS = ("master_to_slave", "slave_to_master", "tuner_to_slave", "slave_to_
 class NetworkConfig:
     """Impairments per direction (applied at the receiver) and the slave's state rate."""
 
-    master_to_slave: Impairments = field(default_factory=Impairments)
-    slave_to_master: Impairments = field(default_factory=Impairments)
-    tuner_to_slave: Impairments = field(default_factory=Impairments)
-    slave_to_tuner: Impairments = field(default_factory=Impairments)
-    state_hz: float = 100.0
-    domain: str = "cathlab"
+    master_to_slave: Impairments = field(default_factory=Impairments, metadata={
+        "doc": "master -> slave (setpoints; with topology master: the motor commands)"})
+    slave_to_master: Impairments = field(default_factory=Impairments, metadata={
+        "doc": "slave -> master (state; with topology master: the measurements the PID uses)"})
+    tuner_to_slave: Impairments = field(default_factory=Impairments, metadata={
+        "doc": "tuner -> slave (gains)"})
+    slave_to_tuner: Impairments = field(default_factory=Impairments, metadata={
+        "doc": "slave -> tuner (the state the tuner observes)"})
+    state_hz: float = spec(100.0, 0.1, 1000.0, "Hz", "state messages per second from the "
+                           "slave: what the master and tuner see (the PID runs at rate_hz)")
+    domain: str = note("cathlab", "key prefix cathlab/<domain>/...: deployments with different "
+                       "domains share a router without seeing each other")
     #: Where the PID sits: "slave" (the card: the loop is local, the network delays the
     #: setpoints and gains) or "master" (the systems the paper cites: the loop closes across
     #: the network, so master_to_slave delays the commands and slave_to_master the feedback).
-    topology: str = "slave"
+    topology: str = note("slave", "where the PID runs: slave (on the card, beside the plant: "
+                         "the network delays setpoints and gains) or master (beside the master: "
+                         "the loop closes across the network)")
 
     def impairments(self, direction: str) -> Impairments:
         return getattr(self, direction)

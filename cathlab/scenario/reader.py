@@ -168,10 +168,11 @@ def _controller(t: _Table) -> ControllerConfig:
 
 def _tuner(t: _Table) -> TunerConfig:
     name = t.text("name", "fixed", known_tuners())
-    bounds = _bounds(t, 0.01, 1.0)
-    period = t.num("period_s", 1.0, 0.0, 3600.0, "s", lo_open=True)
+    base = TunerConfig()
+    bounds = _bounds(t, base.bounds.lo, base.bounds.hi)
+    values = _spec_values(TunerConfig, t, base)
     t.done()
-    return TunerConfig(name=name, bounds=bounds, period_s=period)
+    return TunerConfig(name=name, bounds=bounds, **values)
 
 
 def _safety(t: _Table, bounds: GainBounds) -> SafetyConfig:
@@ -183,9 +184,10 @@ def _safety(t: _Table, bounds: GainBounds) -> SafetyConfig:
 
 
 def _network(t: _Table) -> NetworkConfig:
-    state_hz = t.num("state_hz", 100.0, 0.1, 1000.0, "Hz")
-    domain = t.text("domain", "cathlab")
-    topology = t.text("topology", "slave", ("slave", "master"))
+    base = NetworkConfig()
+    values = _spec_values(NetworkConfig, t, base)
+    domain = t.text("domain", base.domain)
+    topology = t.text("topology", base.topology, ("slave", "master"))
     dirs = {}
     for d in DIRECTIONS:
         table = t.raw(d, {})
@@ -196,7 +198,7 @@ def _network(t: _Table) -> NetworkConfig:
                 "Impairments:", f"network.{d}:")
             raise ScenarioError(msg) from None
     t.done()
-    return NetworkConfig(state_hz=state_hz, domain=domain, topology=topology, **dirs)
+    return NetworkConfig(domain=domain, topology=topology, **values, **dirs)
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
@@ -251,8 +253,7 @@ def load_scenario_data(data: Mapping[str, Any], base_dir: Path | None = None) ->
     _check_step_ratio(controller, plant)
     tuner = _tuner(t.sub("tuner"))
     mt = t.sub("master")
-    master = MasterConfig(publish_hz=mt.num("publish_hz", 100.0, 0.1, 10000.0, "Hz"))
-    mt.done()
+    master = _dataclass_from(MasterConfig, mt, MasterConfig())
     network = _network(t.sub("network"))
     safety = _safety(t.sub("safety"), controller.gain_bounds)
     sp = t.raw("setpoints", {})

@@ -42,7 +42,7 @@ Example:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -52,20 +52,17 @@ from sim.params import VARIANTS
 TOPOLOGIES = ("slave", "master")
 BASE_GAINS = ("log-uniform", "uniform", "paper")
 
-#: key -> (absolute lower limit, upper limit, unit, log-scale draw)
-_RANGES: dict[str, tuple[float, float, str, bool]] = {
-    "mass": (0.01, 100.0, "x", True),
-    "damping": (0.01, 100.0, "x", True),
-    "stiffness": (0.01, 100.0, "x", True),
-    "motor_tau": (0.01, 100.0, "x", True),
-    "frictionloss_n": (0.0, 10.0, "N", False),
-    "backlash_m": (0.0, 1e-3, "m", False),
-    "setpoint_scale": (0.01, 100.0, "x", True),
-    "delay_s": (0.0, 10.0, "s", False),
-    "jitter_s": (0.0, 10.0, "s", False),
-    "loss": (0.0, 1.0, "", False),
-    "loop_delay_s": (0.0, 10.0, "s", False),
-}
+
+def _range(default: tuple[float, float], lo: float, hi: float, unit: str, why: str, *,
+           log: bool = False) -> Any:
+    """A ``[train]`` range ``[a, b]`` drawn from per episode: ``lo <= a <= b <= hi``, in
+    ``unit`` (``x``: a factor on the scenario's own value), log-uniform when ``log``."""
+    return field(default=default, metadata={"limits": (lo, hi), "unit": unit, "doc": why,
+                                            "log": log})
+
+
+def _choice(default: Any, why: str) -> Any:
+    return field(default=default, metadata={"unit": "", "doc": why})
 
 
 @dataclass(frozen=True)
@@ -91,20 +88,44 @@ class Draw:
 class TrainConfig:
     """The ``[train]`` table (see the module docstring). Validated at construction."""
 
-    mass: tuple[float, float] = (0.5, 2.0)
-    damping: tuple[float, float] = (0.5, 2.0)
-    stiffness: tuple[float, float] = (0.5, 2.0)
-    motor_tau: tuple[float, float] = (1.0, 2.0)
-    frictionloss_n: tuple[float, float] = (0.0, 0.15)
-    variants: tuple[str, ...] = ("rigid", "backlash")
-    backlash_m: tuple[float, float] = (1e-5, 5e-5)
-    setpoint_scale: tuple[float, float] = (0.5, 4.0)
-    delay_s: tuple[float, float] = (0.0, 0.25)
-    jitter_s: tuple[float, float] = (0.0, 0.02)
-    loss: tuple[float, float] = (0.0, 0.05)
-    topologies: tuple[str, ...] = ("slave",)
-    loop_delay_s: tuple[float, float] = (0.0, 0.1)
-    base_gains: str = "log-uniform"
+    mass: tuple[float, float] = _range(
+        (0.5, 2.0), 0.01, 100.0, "x", log=True,
+        why="factor on the axial mass (log-uniform): a heavier or lighter drive train and catheter")
+    damping: tuple[float, float] = _range(
+        (0.5, 2.0), 0.01, 100.0, "x", log=True,
+        why="factor on the axial damping (log-uniform): another motor, lead screw or sheath")
+    stiffness: tuple[float, float] = _range(
+        (0.5, 2.0), 0.01, 100.0, "x", log=True,
+        why="factor on the axial stiffness (log-uniform): a stiffer or softer catheter in its sheath")
+    motor_tau: tuple[float, float] = _range(
+        (1.0, 2.0), 0.01, 100.0, "x", log=True,
+        why="factor on the motor lag (log-uniform): slower drivers only, the lag that destabilises")
+    frictionloss_n: tuple[float, float] = _range(
+        (0.0, 0.15), 0.0, 10.0, "N",
+        why="axial dry friction, replacing the scenario's (uniform): up to 1.5x the friction plant")
+    variants: tuple[str, ...] = _choice(
+        ("rigid", "backlash"), "plant variants drawn from (uniform choice; not flexible: ~100x slower)")
+    backlash_m: tuple[float, float] = _range(
+        (1e-5, 5e-5), 0.0, 1e-3, "m",
+        why="half dead band of a backlash plant (uniform): 0.4x to 2x the backlash plant's 25 um")
+    setpoint_scale: tuple[float, float] = _range(
+        (0.5, 4.0), 0.01, 100.0, "x", log=True,
+        why="factor on the setpoints' mean and std (log-uniform): small and large moves")
+    delay_s: tuple[float, float] = _range(
+        (0.0, 0.25), 0.0, 10.0, "s",
+        why="one-way delay on every link but the loop's (uniform): up to 2.5x the paper's 100 ms")
+    jitter_s: tuple[float, float] = _range(
+        (0.0, 0.02), 0.0, 10.0, "s", why="jitter on those links (uniform): up to 2x the paper's 10 ms")
+    loss: tuple[float, float] = _range(
+        (0.0, 0.05), 0.0, 1.0, "", why="Bernoulli loss on those links (uniform): up to 5 %")
+    topologies: tuple[str, ...] = _choice(
+        ("slave",), "where the PID runs, drawn per episode: slave, master (uniform choice)")
+    loop_delay_s: tuple[float, float] = _range(
+        (0.0, 0.1), 0.0, 10.0, "s",
+        why="one-way delay inside the loop when the PID sits beside the master (uniform)")
+    base_gains: str = _choice(
+        "log-uniform", "start gains: log-uniform within the tuning bounds (small as likely as "
+        "large, so the evaluation's start (1, 1, 0.01) is covered), uniform (the paper) or paper")
 
     def __post_init__(self) -> None:
         for name, (lo_ok, hi_ok, unit, _log) in _RANGES.items():
@@ -163,6 +184,12 @@ class TrainConfig:
         variant = str(self.variants[int(rng.integers(len(self.variants)))])
         topology = str(self.topologies[int(rng.integers(len(self.topologies)))])
         return Draw(variant=variant, topology=topology, **values)
+
+
+#: key -> (absolute lower limit, upper limit, unit, log-scale draw), from the fields above.
+_RANGES: dict[str, tuple[float, float, str, bool]] = {
+    f.name: (*f.metadata["limits"], f.metadata["unit"], f.metadata["log"])
+    for f in fields(TrainConfig) if "limits" in f.metadata}
 
 
 def apply_draw(scenario: Any, d: Draw) -> Any:
