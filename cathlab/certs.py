@@ -252,7 +252,11 @@ def security_config(args: argparse.Namespace) -> SecurityConfig | None:
                                          key=values["tls_key"], user=values["user"],
                                          password_file=values["password_file"])
     except (OSError, ValueError) as exc:
-        raise ScenarioError(f"security flags: {exc}") from None
+        msg = str(exc)
+        for name, flag in (("ca", "--tls-ca"), ("cert", "--tls-cert"), ("key", "--tls-key"),
+                           ("password", "--password-file"), ("user", "--user")):
+            msg = msg.replace(f"SecurityConfig.{name} = ", f"{flag} ")
+        raise ScenarioError(msg if msg != str(exc) else f"security flags: {exc}") from None
 
 
 def run_secure_router(args: argparse.Namespace) -> int:

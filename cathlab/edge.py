@@ -105,6 +105,27 @@ def check_viewer_url(flag: str, value: str | None) -> str | None:
         raise UsageError(f"{flag} {value!r}: {why}") from None
 
 
+def check_domain(flag: str, value: str | None, *, wildcard: bool = False) -> str | None:
+    """A Zenoh key domain (``cathlab/<domain>/...``), or ``*`` for every domain if ``wildcard``.
+
+    Example:
+        >>> check_domain("--domain", "a/b")
+        Traceback (most recent call last):
+        ...
+        cathlab.errors.UsageError: --domain 'a/b': expected 1..64 characters of [A-Za-z0-9_-]
+    """
+    if value is None or (wildcard and value == "*"):
+        return value
+    from net import Keys
+
+    try:
+        Keys(value)
+    except ValueError:
+        raise UsageError(f"{flag} {value!r}: expected 1..64 characters of [A-Za-z0-9_-]"
+                         + (" or '*' (every domain)" if wildcard else "")) from None
+    return value
+
+
 def check_nonneg_ms(flag: str, value: float | None) -> float | None:
     """A finite time >= 0 ms (or ``None``: not given)."""
     if value is not None and not (math.isfinite(value) and value >= 0):
@@ -153,5 +174,5 @@ def check_demo_flags(args: object, tuner: str | None) -> None:
     check_policy(tuner, args.policy)
 
 
-__all__ = ["check_demo_flags", "check_nonneg_ms", "check_out_dir", "check_out_path", "check_policy",
-           "check_probability", "check_record_path", "check_viewer_url", "did_you_mean"]
+__all__ = ["check_demo_flags", "check_domain", "check_nonneg_ms", "check_out_dir", "check_out_path",
+           "check_policy", "check_probability", "check_record_path", "check_viewer_url", "did_you_mean"]

@@ -11,9 +11,10 @@ class UsageError(ValueError):
     """Bad input from the command line: the message names the value and what is allowed."""
 
 
-class Interrupted(Exception):
+class Interrupted(BaseException):
     """A run stopped by SIGINT / SIGTERM after cleaning up: the command exits 128 + signal
-    (130 for Ctrl-C, 143 for SIGTERM), the shell's convention."""
+    (130 for Ctrl-C, 143 for SIGTERM), the shell's convention. A ``BaseException``, like
+    ``KeyboardInterrupt``: an ``except Exception`` on the way up must not swallow a stop."""
 
     def __init__(self, signum: int) -> None:
         import signal

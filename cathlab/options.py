@@ -61,7 +61,7 @@ class NetOptions:
                                security=self.security, lease_s=LEASE_S,
                                connect_timeout_s=self.connect_timeout_s)
         except ValueError as exc:  # e.g. --connect-timeout -1, a malformed endpoint
-            raise ScenarioError(str(exc)) from None
+            raise ScenarioError(zenoh_flag_message(str(exc))) from None
 
     def apply(self, scenario: Scenario, role: str) -> Scenario:
         """``scenario`` with this process's impairment flags on the directions ``role``
@@ -94,6 +94,23 @@ _FLAG_OF = {"delay_s": "--delay-ms", "jitter_s": "--jitter-ms", "jitter_dist": "
 def _flag_message(msg: str) -> str:
     for name, flag in _FLAG_OF.items():
         msg = msg.replace(f"Impairments.{name}", f"{flag} (as {name})")
+    return msg
+
+
+_ZENOH_FLAG_OF = {"connect_timeout_s": "--connect-timeout", "connect": "--connect",
+                  "listen": "--listen", "mode": "--mode"}
+
+
+def zenoh_flag_message(msg: str) -> str:
+    """A :class:`net.ZenohConfig` error in the words of the flags that set it.
+
+    Example:
+        >>> zenoh_flag_message("ZenohConfig.connect entry 'x': expected '<protocol>/<address>'")
+        "--connect 'x': expected '<protocol>/<address>'"
+    """
+    for name, flag in _ZENOH_FLAG_OF.items():
+        msg = msg.replace(f"ZenohConfig.{name} entry ", f"{flag} ").replace(
+            f"ZenohConfig.{name} = ", f"{flag} ")
     return msg
 
 
@@ -165,10 +182,26 @@ def from_args(args: argparse.Namespace) -> tuple[NetOptions, RecordOptions]:
 
 
 def check_duration(value: float | None) -> float | None:
-    if value is not None and not (value > 0):
-        raise ScenarioError(f"--duration = {value!r}: expected a time > 0 s")
+    """``--duration S``: a finite time > 0 s, or ``None`` (run until stopped)."""
+    return check_time("--duration", value, zero=False)
+
+
+def check_time(flag: str, value: float | None, *, zero: bool = True) -> float | None:
+    """A finite time in seconds, >= 0 (``zero=False``: > 0), or ``None`` (not given).
+
+    Example:
+        >>> check_time("--warmup", -1.0)
+        Traceback (most recent call last):
+        ...
+        cathlab.scenario.configs.ScenarioError: --warmup -1.0: expected a finite time >= 0 s
+    """
+    import math
+
+    if value is not None and not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+        raise ScenarioError(f"{flag} {value!r}: expected a finite time {'>=' if zero else '>'} 0 s")
     return value
 
 
 __all__ = ["DEFAULT_ROUTER", "DIRECTIONS", "LEASE_S", "RECEIVES", "NetOptions", "RecordOptions",
-           "add_network_args", "add_telemetry_args", "check_duration", "from_args"]
+           "add_network_args", "add_telemetry_args", "check_duration", "check_time", "from_args",
+           "zenoh_flag_message"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,6 +13,33 @@ from sim import PlantParams, SensorParams
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
+
+#: (command line, stderr, exit status) of each bad-input case run (tests/test_bad_input.py).
+BAD_INPUT_TABLE = pytest.StashKey[list]()
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.stash[BAD_INPUT_TABLE] = []
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config: pytest.Config) -> None:
+    """The bad-input table, printed after the run (and written as markdown to
+    ``$CATHLAB_BAD_INPUT_TABLE`` when set)."""
+    rows = config.stash.get(BAD_INPUT_TABLE, [])
+    if not rows:
+        return
+    terminalreporter.section(f"bad input: {len(rows)} command lines, one line each on stderr")
+    w = min(60, max(len(r[0]) for r in rows))
+    for argv, err, status in rows:
+        terminalreporter.line(f"{argv.ljust(w)}  {status:>3}  {err}")
+    target = os.environ.get("CATHLAB_BAD_INPUT_TABLE")
+    if target:
+        def cell(text: str) -> str:
+            return text.replace("|", "\\|")
+
+        lines = ["| command line | exit | stderr (one line) |", "|---|---|---|"]
+        lines += [f"| `{cell(a)}` | {s} | {cell(e)} |" for a, e, s in rows]
+        Path(target).write_text("\n".join(lines) + "\n")
 
 
 @pytest.fixture

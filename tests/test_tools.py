@@ -80,55 +80,7 @@ def test_info_of_a_killed_writers_file_says_incomplete(tmp_path):
     assert "readable but incomplete: no footer" in r.stdout and "slave" in r.stdout
 
 
-# -- one-line errors at the edge ---------------------------------------------------------------
-BAD = [
-    (["view", "{toml}"], "not a Rerun recording (expected a .rrd file"),
-    (["view", "{corrupt}"], "not a readable Rerun recording"),
-    (["view", "{missing}"], "no such file"),
-    (["view", "{dir}"], "is a directory"),
-    (["info", "{corrupt}"], "not a readable Rerun recording"),
-    (["view", "{rrd}", "--web", "--bind", "localhost"], "--bind 'localhost': expected an IP address"),
-    (["view", "{rrd}"], "no display here"),
-    (["certs", "/proc/nope"], "cannot write '/proc/nope'"),
-    (["run", "paper", "--record", "{dir}"], "is a directory (expected a file path ending in .rrd)"),
-    (["run", "paper", "--record", "/proc/nope/x.rrd"], "cannot create the folder '/proc/nope'"),
-    (["run", "paper", "--viewer", "notaurl"], "--viewer 'notaurl': expected rerun://"),
-    (["slave", "paper", "--record", "{dir}"], "is a directory (expected a file path ending in .rrd)"),
-    (["master", "paper", "--viewer", "notaurl"], "--viewer 'notaurl': expected rerun://"),
-    (["run", "paper", "--set", "controller.rate_hz=333"],
-     "controller.rate_hz = 333: the control period (3.003 ms) must be a whole number of physics "
-     "steps (plant.timestep = 1 ms); expected 1000/n Hz, e.g. 1000, 500, 250"),
-    (["run", "papr"], "scenario 'papr' not found; did you mean 'paper'?"),
-    (["rnu", "paper"], "'rnu' is not a cathlab command; did you mean 'run'?"),
-    (["demo", "--loss", "1.5"], "--loss 1.5: expected a probability in [0, 1]"),
-    (["demo", "--delay-ms", "-10"], "--delay-ms -10.0: expected a finite time >= 0 ms"),
-    (["demo", "--tuner", "drl"], "--tuner drl needs --policy FILE"),
-    (["demo", "--tuner", "drl", "--policy", "{corrupt_pt}"], "unreadable (truncated or corrupt?)"),
-    (["demo", "--web", "--viewer", "rerun+http://127.0.0.1:1/proxy"], "--web and --viewer"),
-    (["echo", "state", "--domain", "a/b"], "--domain 'a/b': expected 1..64 characters"),
-    (["echo", "a//b"], "KEY 'a//b'"),
-]
-
-
-@pytest.mark.parametrize(("argv", "message"), BAD, ids=[" ".join(a) for a, _ in BAD])
-def test_bad_input_is_one_line_exit_2_before_anything_starts(argv, message, tmp_path):
-    files = {"toml": ROOT / "scenarios" / "paper.toml", "missing": tmp_path / "nope.rrd",
-             "dir": tmp_path, "corrupt": tmp_path / "bad.rrd", "rrd": tmp_path / "good.rrd",
-             "corrupt_pt": tmp_path / "bad.pt"}
-    files["corrupt"].write_bytes(b"RRF2" + os.urandom(200))
-    files["corrupt_pt"].write_bytes(os.urandom(300))
-    if "{rrd}" in argv:
-        r = cathlab("run", "paper", "--set", "setpoints.count=1", "--record", str(files["rrd"]))
-        assert r.returncode == 0, r.stderr
-    args = [a.format(**files) for a in argv]
-    env = {"DISPLAY": "", "WAYLAND_DISPLAY": ""}
-    r = cathlab(*args, env=env)
-    err = r.stderr.strip()
-    assert r.returncode == 2, (r.returncode, err)
-    assert err.count("\n") == 0 and err.startswith("cathlab: error: "), err
-    assert message in err, err
-    assert "Traceback" not in err and "weights_only" not in err
-    assert r.stdout == "", "nothing ran: no process was started, no table printed"
+# -- one-line errors at the edge: tests/test_bad_input.py (the table of bad inputs) ------------
 
 
 def test_version_and_tune_out_says_how_to_use_the_file(tmp_path):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from typing import NoReturn
 
 from cathlab.errors import Interrupted, UsageError
 from cathlab.scenario import ScenarioError
@@ -30,13 +31,21 @@ COMMAND_MODULES = (
 )
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (its usage text is what ``--help`` is for):
+    ``PROG: error: MESSAGE (see: PROG --help)``, exit status 2. Subparsers inherit it."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see: {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The whole ``cathlab`` parser; each subcommand's namespace carries its ``func``."""
     import importlib
 
     from cathlab import __version__
 
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="cathlab",
         description="Robotic catheter simulator: MuJoCo slave, PID gains tuned by RL, over Zenoh.",
     )
@@ -94,11 +103,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"cathlab: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("cathlab: interrupted", file=sys.stderr)
+        print("cathlab: interrupted by SIGINT", file=sys.stderr)
         return 130
     except BrokenPipeError:  # the reader went away, e.g. `cathlab params | head`: not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
         return 141
 
 
-__all__ = ["COMMAND_MODULES", "autocomplete", "build_parser", "main", "unknown_command"]
+__all__ = ["COMMAND_MODULES", "Parser", "autocomplete", "build_parser", "main", "unknown_command"]

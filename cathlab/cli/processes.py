@@ -7,6 +7,7 @@ the process starts; the work lives in :mod:`cathlab.processes` and :mod:`cathlab
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from cathlab.cli.common import int_in, load, scenario_args
@@ -17,14 +18,27 @@ from tuner import known_tuners
 
 def _process(args: argparse.Namespace, role: str):
     """Scenario and typed options of a node process, everything checked before it starts."""
-    from cathlab.edge import check_record_path, check_viewer_url
-    from cathlab.options import check_duration, from_args
+    from cathlab.edge import check_domain, check_out_path, check_record_path, check_viewer_url
+    from cathlab.options import check_duration, check_time, from_args
 
     check_duration(args.duration)
+    check_domain("--domain", args.domain)
+    if not math.isfinite(args.time_origin):
+        raise UsageError(f"--time-origin {args.time_origin!r}: expected a finite time (s, on the "
+                         "monotonic clock)")
+    for flag in ("warmup", "wait_slave"):
+        check_time(f"--{flag.replace('_', '-')}", getattr(args, flag, None))
+    for flag, unit in (("step_mm", "mm"), ("step_deg", "deg")):
+        v = getattr(args, flag, None)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise UsageError(f"--{flag.replace('_', '-')} {v!r}: expected a finite step > 0 {unit}")
+    if getattr(args, "checkpoint", None) is not None:
+        check_out_path("--checkpoint", args.checkpoint)
     check_record_path("--record", args.record)
     check_viewer_url("--viewer", args.viewer)
     scenario = load(args)
     net, rec = from_args(args)
+    net.zenoh()  # endpoints, mode and timeout: checked now, not when the session opens
     net.apply(scenario, role)  # the impairment flags on this scenario: checked now, once
     return scenario, net, rec
 
@@ -60,6 +74,10 @@ def cmd_router(args: argparse.Namespace) -> int:
     from cathlab.processes import run_router
 
     check_duration(args.duration)
+    if args.listen:
+        from cathlab.options import NetOptions
+
+        NetOptions(mode="peer", listen=tuple(args.listen)).zenoh()  # endpoints checked now
     if getattr(args, "secure", None):
         from cathlab.certs import run_secure_router
 

@@ -9,9 +9,19 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
-from cathlab.cli.common import SEED, format_table, int_in, load, resolve_scenario, scenario_args, tuner_for
+from cathlab.cli.common import (
+    SEED,
+    format_table,
+    int_in,
+    load,
+    resolve_scenario,
+    scenario_args,
+    show_progress,
+    tuner_for,
+)
 from cathlab.errors import Interrupted
 from cathlab.scenario import Scenario
 from tuner import known_tuners
@@ -132,21 +142,25 @@ def _demo_processes(args: argparse.Namespace, scenario: Scenario, stop, web) -> 
 def cmd_train(args: argparse.Namespace) -> int:
     import time as _time
 
+    from cathlab.edge import check_out_path
     from cathlab.training import evaluate, from_scenario, train
     from tuner.drl import DrlConfig
     from tuner.drl.policy import save_policy
     from tuner.drl.train import save_curves
 
+    out = check_out_path("--out", args.out)
+    check_out_path("--out", out.with_suffix(".png"))  # the curves go beside it
     scenario = load(args)
     config, env_kwargs = from_scenario(scenario, DrlConfig())
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        out.parent.mkdir(parents=True, exist_ok=True)
+    # --steps sets the episode length; the turns held at setpoint 0 at its start (the paper's
+    # 10 of 100) must leave at least one turn to measure, or a tiny budget measures nothing.
+    config = replace(config, episodes=args.episodes, steps=args.steps,
+                     zero_first=min(config.zero_first, args.steps - 1))
     print(f"training the DRL tuner on {scenario.name}: {args.episodes} episodes x {args.steps} "
           f"steps, seed {args.seed}", file=sys.stderr)
     t0 = _time.perf_counter()
-    agent, metrics = train(config, env_kwargs, seed=args.seed, episodes=args.episodes,
-                           steps=args.steps, progress=not args.quiet)
+    agent, metrics = train(config, env_kwargs, seed=args.seed,
+                           progress=show_progress(quiet=args.quiet))
     wall = _time.perf_counter() - t0
     held = evaluate(agent, env_kwargs, seed=args.seed + 10_000, episodes=args.eval_episodes,
                     config=config)
@@ -168,14 +182,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
+    from cathlab.edge import check_out_path
     from cathlab.tuners import default_gains_path, save_gains, tune
 
     scenario = load(args)
     name = args.tuner
+    out = check_out_path("--out", Path(args.out) if args.out else default_gains_path(scenario, name))
     print(f"tuning {scenario.name} with {name} ...", file=sys.stderr)
     gains, details = tune(scenario, name, maxiter=args.maxiter, popsize=args.popsize,
                           workers=args.workers)
-    out = Path(args.out) if args.out else default_gains_path(scenario, name)
     save_gains(out, scenario, name, gains, details)
     for axis, g in gains.items():
         print(f"{axis:9s} kp={g.kp:.6g} ki={g.ki:.6g} kd={g.kd:.6g}")

@@ -152,20 +152,15 @@ def _config(args: argparse.Namespace):
                            security=security_config(args),
                            connect_timeout_s=args.connect_timeout)
     except ValueError as exc:
-        raise UsageError(str(exc)) from None
+        from cathlab.options import zenoh_flag_message
+
+        raise UsageError(zenoh_flag_message(str(exc))) from None
 
 
 def _check_domain(domain: str, wildcard: bool) -> str:
-    from net import Keys
+    from cathlab.edge import check_domain
 
-    if wildcard and domain == "*":
-        return domain
-    try:
-        Keys(domain)
-    except ValueError:
-        raise UsageError(f"--domain {domain!r}: expected 1..64 characters of [A-Za-z0-9_-]"
-                         + (" or '*' (every domain)" if wildcard else "")) from None
-    return domain
+    return check_domain("--domain", domain, wildcard=wildcard)
 
 
 def cmd_nodes(args: argparse.Namespace) -> int:
@@ -199,16 +194,21 @@ def cmd_hz(args: argparse.Namespace) -> int:
     from cathlab.realtime import StopFlag
 
     key = resolve_key(args.key, _check_domain(args.domain, wildcard=True))
+    config = _config(args)
     stop = StopFlag()
     if not args.json:
         print(f"listening on {key} (one line per {args.every:g} s; Ctrl-C stops)", flush=True)
     emit = (lambda r: print(json.dumps({"key": key, **r.__dict__}), flush=True)) if args.json \
         else None
-    total = hz(_config(args), key, every_s=args.every, duration_s=args.duration, out=sys.stdout,
+    total = hz(config, key, every_s=args.every, duration_s=args.duration, out=sys.stdout,
                stop=lambda: bool(stop), emit=emit)
     if not args.json:
         print(f"total: {total.line()}")
-    return 0 if total.messages else 1
+    if not total.messages and not stop:
+        print(f"cathlab: error: no message on {key} (is a node publishing there? see cathlab "
+              "nodes)", file=sys.stderr)
+        return 1
+    return 0
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
