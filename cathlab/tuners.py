@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -81,8 +82,11 @@ def load_gains(path: Path) -> tuple[str, dict[str, Gains]]:
 
 
 def tune(scenario: Scenario, name: str, *, seed: int | None = None, maxiter: int = 15,
-         popsize: int = 8, workers: int = 1) -> tuple[dict[str, Gains], dict[str, Any]]:
-    """Run an offline tuner once and return its gains and what it found."""
+         popsize: int = 8, workers: int = 1,
+         progress: Callable[[int, int, float], object] | None = None,
+         ) -> tuple[dict[str, Gains], dict[str, Any]]:
+    """Run an offline tuner once and return its gains and what it found (``progress``: called
+    after each generation of ``optimal``'s search, see :func:`tuner.optimal.optimize_pid`)."""
     ctl = scenario.controller
     initial = {"axial": ctl.axial, "rotation": ctl.rotation}
     seed = scenario.seed if seed is None else seed
@@ -100,7 +104,7 @@ def tune(scenario: Scenario, name: str, *, seed: int | None = None, maxiter: int
 
         obj = PidObjective.from_scenario(scenario, seed=seed)
         r = optimize_pid(obj, bounds=scenario.tuner.bounds, maxiter=maxiter, popsize=popsize,
-                         seed=seed, workers=workers)
+                         seed=seed, workers=workers, progress=progress)
         return ({"axial": r.gains, "rotation": ctl.rotation},
                 {"criterion": r.criterion, "cost": r.cost, "evaluations": r.nfev,
                  "generations": r.nit, "message": str(r.message)})
@@ -127,11 +131,13 @@ def _checked(gains: dict[str, Gains], scenario: Scenario, path: Path) -> dict[st
 
 def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None,
                 policy: Path | None = None, online: bool = False,
-                checkpoint: Path | None = None, fallback: bool = False) -> Tuner:
+                checkpoint: Path | None = None, fallback: bool = False,
+                progress: Callable[[int, int, float], object] | None = None) -> Tuner:
     """The tuner ``name`` set up for ``scenario``.
 
     ``zn`` and ``optimal`` use a saved gains file (``gains_file``, else the default
-    ``tuned/<scenario>.<tuner>.json`` if present), else they tune now.
+    ``tuned/<scenario>.<tuner>.json`` if present), else they tune now (``progress``: as
+    :func:`tune`'s).
     """
     if name not in known_tuners():
         raise ScenarioError(f"tuner {name!r} is not known: expected one of {', '.join(known_tuners())}")
@@ -164,6 +170,6 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
         if saved.is_file():
             _, gains = load_gains(saved)
             return TunedGains(name, _checked(gains, scenario, saved))
-        gains, _ = tune(scenario, name)
+        gains, _ = tune(scenario, name, progress=progress)
         return TunedGains(name, gains)
     return make_tuner(name)

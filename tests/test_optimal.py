@@ -174,3 +174,16 @@ def test_tuner_validates_search_options_at_construction(objective):
         OptimalTuner(objective=objective, maxiter=0)
     with pytest.raises(OptimizeError, match=r"search bounds \[0.01, 20\] exceed"):
         OptimalTuner(objective=objective, bounds=GainBounds(0.01, 20.0))
+
+
+def test_the_progress_callback_sees_every_generation_and_changes_nothing():
+    obj = PidObjective(PlantParams(), ControllerConfig(), {"kind": "constant", "value_mm": 0.1,
+                                                           "duration_s": 0.5})
+    calls: list[tuple[int, int, float]] = []
+    plain = optimize_pid(obj, maxiter=3, popsize=2, seed=1, tol=0.0)
+    watched = optimize_pid(obj, maxiter=3, popsize=2, seed=1, tol=0.0,
+                           progress=lambda *a: calls.append(a))
+    assert watched == plain
+    assert [(g, m) for g, m, _ in calls] == [(1, 3), (2, 3), (3, 3)]
+    costs = [c for _, _, c in calls]
+    assert costs == sorted(costs, reverse=True) and costs[-1] == pytest.approx(plain.cost)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -123,6 +124,7 @@ def optimize_pid(
     polish: bool = False,
     tol: float = 0.01,
     x0: Gains | None = None,
+    progress: Callable[[int, int, float], object] | None = None,
 ) -> OptimalResult:
     """The fixed axial gains minimising ``objective`` inside ``bounds`` (differential evolution).
 
@@ -135,6 +137,8 @@ def optimize_pid(
         seed: the search's RNG seed: the same seed gives the same gains.
         workers: 1 (serial) or the size of a pool of spawned processes.
         x0: a gain set (inside ``bounds``) put into the initial population.
+        progress: called after each generation as ``progress(generation, maxiter, best_cost)``
+            (e.g. to draw a progress bar; the search may converge before ``maxiter``).
 
     Example:
         >>> from cathlab.objective import PidObjective
@@ -150,6 +154,13 @@ def optimize_pid(
     box = [(bounds.lo, bounds.hi)] * 3
     common = dict(maxiter=maxiter, popsize=popsize, tol=tol, polish=polish, x0=x0_arr,
                   rng=np.random.default_rng(seed), init="latinhypercube")
+    if progress is not None:
+        generation = iter(range(1, maxiter + 1))
+
+        def callback(intermediate_result) -> None:  # scipy's name: an OptimizeResult per generation
+            progress(next(generation, maxiter), maxiter, float(intermediate_result.fun))
+
+        common["callback"] = callback
     if workers == 1:
         res = differential_evolution(objective, box, updating="immediate", **common)
     else:

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 
 from cathlab.scenario import DEFAULT_SCENARIO, SHIPPED, Scenario, load_scenario, resolve_scenario
@@ -61,18 +63,45 @@ def load(args: argparse.Namespace) -> Scenario:
     return scenario
 
 
-def tuner_for(args: argparse.Namespace, scenario: Scenario):
-    """The tuner a run command asks for (``--gains``, ``--policy``), built for ``scenario``."""
+def tuner_for(args: argparse.Namespace, scenario: Scenario, *, quiet: bool = False):
+    """The tuner a run command asks for (``--gains``, ``--policy``), built for ``scenario``;
+    an ``optimal`` tuner without saved gains searches now, with a progress bar on a terminal
+    unless ``quiet``."""
     from cathlab.tuners import build_tuner
 
-    return build_tuner(scenario.tuner.name, scenario, gains_file=getattr(args, "gains", None),
-                       policy=getattr(args, "policy", None))
+    with search_bar(show_progress(quiet=quiet), f"tuning {scenario.name} (optimal)") as progress:
+        return build_tuner(scenario.tuner.name, scenario, gains_file=getattr(args, "gains", None),
+                           policy=getattr(args, "policy", None), progress=progress)
 
 
 def show_progress(*, quiet: bool = False) -> bool:
     """Whether a long command draws a progress bar (tqdm, on stderr): only when both stdout and
     stderr are a terminal, and never when the command was asked for ``--json`` or quiet."""
     return not quiet and sys.stdout.isatty() and sys.stderr.isatty()
+
+
+@contextmanager
+def search_bar(enabled: bool, desc: str) -> Iterator[Callable[[int, int, float], None] | None]:
+    """A tqdm bar (with an ETA) over the generations of an ``optimal`` search: the ``progress``
+    callback of :func:`cathlab.tuners.tune`, or ``None`` when not ``enabled``. It shows from
+    the start (the first generation comes after the initial population has been scored)."""
+    if not enabled:
+        yield None
+        return
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=None, desc=desc, unit="gen", leave=False)
+
+    def progress(generation: int, maxiter: int, best: float) -> None:
+        if bar.total != maxiter:
+            bar.total = maxiter
+        bar.set_postfix_str(f"best cost {best:.4g}", refresh=False)
+        bar.update(generation - bar.n)
+
+    try:
+        yield progress
+    finally:
+        bar.close()
 
 
 def format_table(summary: dict) -> str:
@@ -105,4 +134,4 @@ def format_table(summary: dict) -> str:
 
 
 __all__ = ["DEFAULT_SCENARIO", "MAX_SEED", "SEED", "SHIPPED", "format_table", "int_in", "load",
-           "resolve_scenario", "scenario_args", "show_progress", "tuner_for"]
+           "resolve_scenario", "scenario_args", "search_bar", "show_progress", "tuner_for"]

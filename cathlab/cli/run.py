@@ -19,6 +19,7 @@ from cathlab.cli.common import (
     load,
     resolve_scenario,
     scenario_args,
+    search_bar,
     show_progress,
     tuner_for,
 )
@@ -36,7 +37,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_record_path("--record", args.record)
     check_viewer_url("--viewer", args.viewer)
     scenario = load(args)
-    tuner = tuner_for(args, scenario)
+    tuner = tuner_for(args, scenario, quiet=args.json)
     _, rec = from_args(args)
     with open_telemetry(rec, "lockstep", per_role_file=False, send_blueprint=True) as tel:
         result = run_lockstep(scenario, tuner=tuner, seed=args.seed, telemetry=tel)
@@ -189,8 +190,10 @@ def cmd_tune(args: argparse.Namespace) -> int:
     name = args.tuner
     out = check_out_path("--out", Path(args.out) if args.out else default_gains_path(scenario, name))
     print(f"tuning {scenario.name} with {name} ...", file=sys.stderr)
-    gains, details = tune(scenario, name, maxiter=args.maxiter, popsize=args.popsize,
-                          workers=args.workers)
+    with search_bar(name == "optimal" and show_progress(), f"tuning {scenario.name} (optimal)") \
+            as progress:
+        gains, details = tune(scenario, name, maxiter=args.maxiter, popsize=args.popsize,
+                              workers=args.workers, progress=progress)
     save_gains(out, scenario, name, gains, details)
     for axis, g in gains.items():
         print(f"{axis:9s} kp={g.kp:.6g} ki={g.ki:.6g} kd={g.kd:.6g}")
