@@ -14,12 +14,16 @@ The MDP (our reading of Omisore et al.; docs/ENV.md gives every choice and why):
 * **Episode**: ``episode_steps`` tuning periods of ``period_s``; setpoints ~ N(mean, std) mm,
   one per period, the first ``zero_first`` at 0. ``truncated`` at the last step.
 * **Actions**: :class:`tuner.actions.GainRule` (log-scale steps clipped into ``bounds``):
-  ``Box(-1, 1, (3,))``, or ``Discrete(7)`` (keep, one gain up/down by ``discrete_factor``).
+  ``Box(-1, 1, (3,))``, or ``Discrete(7)`` (keep, one gain up/down by ``discrete_factor``;
+  ``actions="coarse"`` adds steps of three factors: ``Discrete(13)``).
 * **Observation**: :func:`tuner.features.features_from_observation` of the tuner node's window
   (the states of the period, at the slave's ``network.state_hz``; ``samples_per_step`` of
-  them). A period in which no state reached the tuner repeats the last observation.
-* **Reward**: :class:`tuner.features.RewardParams` (Eq. 8-9) of the operator's error over the
-  period, measured by the stack's probe (undelayed: the designer's signal, not a message).
+  them): the paper's 11 features, or ``features="adaptive"``'s 15 (settling, oscillation, the
+  link's latency and loss). A period in which no state reached the tuner repeats the last
+  observation.
+* **Reward**: :class:`tuner.features.RewardParams` (Eq. 8-9; ``reward="log"`` adds a log-error
+  term) of the operator's error over the period, measured by the stack's probe (undelayed: the
+  designer's signal, not a message).
 * **Termination**: ``|error| > error_limit_mm`` or a non-finite error ends the episode with
   ``unstable_reward`` (default ``-5 * episode_steps``).
 * **Domain randomisation**: with a ``[train]`` table (:mod:`cathlab.scenario.train`) each
@@ -59,9 +63,16 @@ from cathlab.stack import Stack, build_stack
 from net import Impairments
 from sim import PlantParams
 from slave import BASE_GAINS, ControllerConfig, GainBounds, Gains
-from tuner.actions import DISCRETE_ACTIONS, GainRule
+from tuner.actions import GainRule
 from tuner.base import Tuner, TuningObservation
-from tuner.features import CLIP, MIN_STEP_MM, N_FEATURES, SCALE_MM, RewardParams, window_features
+from tuner.features import (
+    CLIP,
+    FEATURE_SETS,
+    MIN_STEP_MM,
+    SCALE_MM,
+    RewardParams,
+    features_from_observation,
+)
 
 BASE_GAIN_CHOICES = ("random", "log-uniform", "paper")
 
@@ -143,6 +154,9 @@ class PidTuningEnv(gym.Env):
         state_hz: float | None = None,
         trace: bool = False,
         randomize: bool = True,
+        features: str = "paper",
+        actions: str = "paper",
+        reward: str = "paper",
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None:
@@ -231,19 +245,23 @@ class PidTuningEnv(gym.Env):
                 and discrete_factor > 1.0):
             raise ValueError(f"discrete_factor = {discrete_factor!r}: expected a finite factor > 1")
         self.rule = GainRule(self.bounds, discrete_factor,
-                             float(_positive("max_log_step", max_log_step)))
+                             float(_positive("max_log_step", max_log_step)), actions=actions)
+        if features not in FEATURE_SETS:
+            raise ValueError(f"features = {features!r}: expected one of {', '.join(FEATURE_SETS)}")
+        self.features = features
         self.max_log_step = self.rule.max_log_step
         self.discrete_factor = float(discrete_factor)
         self.error_scale_mm = float(_positive("error_scale_mm", error_scale_mm, unit="mm"))
-        self.reward_params = RewardParams(epsilon_mm, sigma_mm, fast_conv_fraction)
+        self.reward_params = RewardParams(epsilon_mm, sigma_mm, fast_conv_fraction, reward)
         self.error_limit_mm = float(_positive("error_limit_mm", error_limit_mm, unit="mm"))
         self.unstable_reward = -5.0 * self.episode_steps if unstable_reward is None else float(
             unstable_reward)
         if not math.isfinite(self.unstable_reward):
             raise ValueError(f"unstable_reward = {unstable_reward!r}: expected a finite reward")
-        self.action_space = (spaces.Discrete(len(DISCRETE_ACTIONS)) if self.discrete
+        self.action_space = (spaces.Discrete(self.rule.n_actions) if self.discrete
                              else spaces.Box(-1.0, 1.0, (3,), dtype=np.float32))
-        self.observation_space = spaces.Box(-CLIP, CLIP, (N_FEATURES,), dtype=np.float32)
+        self.observation_space = spaces.Box(-CLIP, CLIP, (len(FEATURE_SETS[features]),),
+                                            dtype=np.float32)
         self.plant_params = plant
         self.controller = cfg
         self.stack: Stack | None = None
@@ -253,7 +271,7 @@ class PidTuningEnv(gym.Env):
         self._slot = AgentSlot(self.period_s)
         self._step = 0
         self._lg = np.zeros(3)  # ln gains the agent last commanded
-        self._obs = np.zeros(N_FEATURES, np.float32)
+        self._obs = np.zeros(len(FEATURE_SETS[features]), np.float32)
         self._last: TuningObservation | None = None
 
     @classmethod
@@ -278,7 +296,7 @@ class PidTuningEnv(gym.Env):
         if self.discrete:
             if not self.action_space.contains(action):
                 raise ValueError(f"action = {action!r}: expected an integer in [0, "
-                                 f"{len(DISCRETE_ACTIONS) - 1}]")
+                                 f"{self.rule.n_actions - 1}]")
             self._lg = self.rule.apply(self._lg, int(action))
         else:
             self._lg = self.rule.apply_continuous(self._lg, action)
@@ -355,8 +373,8 @@ class PidTuningEnv(gym.Env):
 
     # -- helpers for callers -----------------------------------------------------------------
     def _features(self, obs: TuningObservation) -> np.ndarray:
-        return window_features(obs.errors_mm, obs.setpoint_mm, obs.gains["axial"], self.bounds,
-                               scale_mm=self.error_scale_mm, min_step_mm=MIN_STEP_MM)
+        return features_from_observation(obs, self.bounds, scale_mm=self.error_scale_mm,
+                                         min_step_mm=MIN_STEP_MM, features=self.features)
 
     def trajectory(self) -> np.ndarray:
         """The true carriage position (m) after every tick of the episode so far (an env made

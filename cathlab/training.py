@@ -29,7 +29,8 @@ from tuner.drl.config import DrlConfig
 from tuner.drl.policy import Policy, jsonable
 
 #: Env arguments the DRL config decides (an env argument given too must agree).
-_MANAGED = ("discrete", "episode_steps", "bounds", "base_gains", "zero_first")
+_MANAGED = ("discrete", "episode_steps", "bounds", "base_gains", "zero_first", "features",
+            "actions", "reward")
 
 
 def make_env(config: DrlConfig, env_kwargs: Mapping[str, Any] | None = None, *,
@@ -50,6 +51,9 @@ def make_env(config: DrlConfig, env_kwargs: Mapping[str, Any] | None = None, *,
         "bounds": GainBounds(*config.gain_bounds),
         "base_gains": config.base_gains if base_gains is None else base_gains,
         "zero_first": config.zero_first,
+        "features": config.features,
+        "actions": config.actions,
+        "reward": config.reward,
     }
     for key in _MANAGED:
         if key in kw and kw[key] != want[key] and not (key == "base_gains" and base_gains is not None):

@@ -33,13 +33,26 @@ import numpy as np
 
 from slave import GainBounds, Gains
 
-#: Discrete actions: (gain index, direction); 0 keeps the gains.
+#: Discrete actions: (gain index, steps of ``ln discrete_factor``); 0 keeps the gains.
 DISCRETE_ACTIONS: tuple[tuple[int, int], ...] = ((0, 0), (0, 1), (0, -1), (1, 1), (1, -1),
                                                  (2, 1), (2, -1))
-#: One name per discrete action, in the env's order.
-ACTION_NAMES: tuple[str, ...] = tuple(
-    "keep" if d == 0 else f"{('kp', 'ki', 'kd')[j]}{'+' if d > 0 else '-'}" for j, d in DISCRETE_ACTIONS
-)
+#: The discrete action sets: the paper's (one gain by one step), and one that can also move a
+#: gain by three steps at once (1.25^3 ~ x2), so a plant far from the start is reached in a
+#: third of the turns while the fine step stays for the last approach.
+ACTION_SETS: dict[str, tuple[tuple[int, int], ...]] = {
+    "paper": DISCRETE_ACTIONS,
+    "coarse": (*DISCRETE_ACTIONS, (0, 3), (0, -3), (1, 3), (1, -3), (2, 3), (2, -3)),
+}
+
+
+def action_names(actions: tuple[tuple[int, int], ...]) -> tuple[str, ...]:
+    """One name per action: ``keep``, ``kp+``, ``kd---`` (one sign per step)."""
+    return tuple("keep" if d == 0 else f"{('kp', 'ki', 'kd')[j]}{('+' if d > 0 else '-') * abs(d)}"
+                 for j, d in actions)
+
+
+#: One name per discrete action of the paper's set, in the env's order.
+ACTION_NAMES: tuple[str, ...] = action_names(DISCRETE_ACTIONS)
 N_ACTIONS = len(DISCRETE_ACTIONS)
 #: Log-scale distance to a bound below which a gain counts as sitting on it.
 _ON_BOUND = 1e-9
@@ -57,7 +70,7 @@ class GainRule:
     """
 
     def __init__(self, bounds: GainBounds, discrete_factor: float = 1.25,
-                 max_log_step: float = math.log(2.0)) -> None:
+                 max_log_step: float = math.log(2.0), actions: str = "paper") -> None:
         if not isinstance(bounds, GainBounds) or not bounds.lo > 0.0:
             raise ValueError(f"bounds = {bounds!r}: expected GainBounds with lo > 0 (log scale)")
         if not (isinstance(discrete_factor, (int, float)) and math.isfinite(discrete_factor)
@@ -66,6 +79,11 @@ class GainRule:
         if not (isinstance(max_log_step, (int, float)) and math.isfinite(max_log_step)
                 and max_log_step > 0):
             raise ValueError(f"max_log_step = {max_log_step!r}: expected a finite step > 0")
+        if actions not in ACTION_SETS:
+            raise ValueError(f"actions = {actions!r}: expected one of {', '.join(ACTION_SETS)}")
+        self.actions = actions
+        self.table = ACTION_SETS[actions]
+        self.n_actions = len(self.table)
         self.bounds = bounds
         self.discrete_factor = float(discrete_factor)
         self.max_log_step = float(max_log_step)
@@ -79,8 +97,8 @@ class GainRule:
 
     def mask(self, log_gains: np.ndarray) -> np.ndarray:
         """Allowed actions (bool, one per action): growth towards a reached bound is stopped."""
-        out = np.ones(N_ACTIONS, dtype=bool)
-        for a, (j, d) in enumerate(DISCRETE_ACTIONS):
+        out = np.ones(self.n_actions, dtype=bool)
+        for a, (j, d) in enumerate(self.table):
             if d > 0 and log_gains[j] >= self.log_hi - _ON_BOUND:
                 out[a] = False
             elif d < 0 and log_gains[j] <= self.log_lo + _ON_BOUND:
@@ -90,10 +108,10 @@ class GainRule:
     def apply(self, log_gains: np.ndarray, action: int) -> np.ndarray:
         """New log-gains after ``action`` (hard tanh into the bounds); the input is not changed."""
         a = int(action)
-        if not 0 <= a < N_ACTIONS:
-            raise ValueError(f"action = {action!r}: expected an integer in [0, {N_ACTIONS - 1}]")
+        if not 0 <= a < self.n_actions:
+            raise ValueError(f"action = {action!r}: expected an integer in [0, {self.n_actions - 1}]")
         lg = np.array(log_gains, dtype=np.float64)
-        j, d = DISCRETE_ACTIONS[a]
+        j, d = self.table[a]
         if d:
             lg[j] += d * self.log_step
         np.clip(lg, self.log_lo, self.log_hi, out=lg)

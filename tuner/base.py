@@ -28,6 +28,10 @@ class TuningObservation:
     setpoint_mm: float
     errors_mm: np.ndarray = field(repr=False)
     gains: dict[str, Gains] = field(default_factory=dict)
+    #: Mean age (s) of the period's states when they reached the tuner (0 if unknown).
+    latency_s: float = 0.0
+    #: Fraction of the states expected in the period that did not arrive (0 if unknown).
+    state_loss: float = 0.0
 
 
 class Tuner(ABC):

@@ -33,6 +33,19 @@ idx   name                definition
 
 A non-finite feature (a diverged window) reads as ``+CLIP``, so the vector stays in its space.
 
+The ``"adaptive"`` feature set (:data:`FEATURE_SETS`) appends what identifies the plant and the
+link, for a tuner that must adapt to both (the paper's 11 are the ``"paper"`` set):
+
+====  ==================  ======================================================================
+11    ``settle``          fraction of the window before the error enters, and stays in, a band of
+                          5 % of the step (at least ``min_step_mm``); 1 if it never settles
+12    ``crossings``       sign changes of the error (outside ``min_step_mm``) per sample, x 10:
+                          how much the window oscillates
+13    ``latency``         mean age of the window's states on arrival at the tuner, in 0.1 s
+                          (the paper's network delay)
+14    ``loss``            fraction of the states expected in the window that did not arrive
+====  ==================  ======================================================================
+
 Reward (the paper's Eq. 8 with Eq. 9's kernel, ``e`` = |final error| in mm):
 
     r = kappa(e, fastConv) + exp(-e^2 / (2 sigma^2))
@@ -96,6 +109,13 @@ FEATURE_NAMES = (
     "kp", "ki", "kd",
 )
 N_FEATURES = len(FEATURE_NAMES)
+#: The observation layouts: the paper's, and the one a plant- and link-adaptive tuner reads.
+FEATURE_SETS: dict[str, tuple[str, ...]] = {
+    "paper": FEATURE_NAMES,
+    "adaptive": (*FEATURE_NAMES, "settle", "crossings", "latency", "loss"),
+}
+#: The latency feature's unit (s): the paper's network delay.
+LATENCY_UNIT_S = 0.1
 #: Every feature is clipped to [-CLIP, CLIP].
 CLIP = 10.0
 #: Default error normalisation (mm): the paper's mean setpoint.
@@ -126,8 +146,13 @@ def window_features(
     *,
     scale_mm: float = SCALE_MM,
     min_step_mm: float = MIN_STEP_MM,
+    features: str = "paper",
+    latency_s: float = 0.0,
+    loss: float = 0.0,
 ) -> np.ndarray:
-    """The observation of one window (layout in the module docstring), a new float32 array.
+    """The observation of one window (layout in the module docstring), a new float32 array;
+    ``features="adaptive"`` appends settling, oscillation and the link's ``latency_s`` and
+    ``loss``.
 
     Example:
         >>> import numpy as np
@@ -143,6 +168,8 @@ def window_features(
         raise ValueError(f"errors_mm has shape {e.shape}: expected a 1-D window of >= 2 samples")
     if not (math.isfinite(scale_mm) and scale_mm > 0.0):
         raise ValueError(f"scale_mm = {scale_mm!r}: expected a finite scale > 0 mm")
+    if features not in FEATURE_SETS:
+        raise ValueError(f"features = {features!r}: expected one of {', '.join(FEATURE_SETS)}")
     with np.errstate(all="ignore"):
         m = max(2, math.ceil(TAIL_FRACTION * n))
         tail = e[n - m:]
@@ -160,16 +187,26 @@ def window_features(
         absmax = float(np.max(np.abs(e)))
         rms = math.sqrt(float(np.dot(e, e)) / n) if math.isfinite(absmax) else math.nan
         s = 1.0 / scale_mm
-        out = np.array(
-            [
-                e[-1] * s, float(np.mean(e)) * s, rms * s, absmax * s, e[n // 2] * s,
-                drift * s, overshoot, setpoint_mm * s, *gain_positions(gains, bounds),
-            ],
-            dtype=np.float64,
-        )
+        values = [e[-1] * s, float(np.mean(e)) * s, rms * s, absmax * s, e[n // 2] * s,
+                  drift * s, overshoot, setpoint_mm * s, *gain_positions(gains, bounds)]
+        if features == "adaptive":
+            values += [*_settle_and_crossings(e, step, min_step_mm),
+                       latency_s / LATENCY_UNIT_S, loss]
+        out = np.array(values, dtype=np.float64)
     np.nan_to_num(out, copy=False, nan=CLIP, posinf=CLIP, neginf=-CLIP)
     np.clip(out, -CLIP, CLIP, out=out)
     return out.astype(np.float32)
+
+
+def _settle_and_crossings(e: np.ndarray, step: float, min_step_mm: float) -> tuple[float, float]:
+    """(settling fraction, sign changes per sample x 10) of a window of errors."""
+    n = e.shape[0]
+    band = max(0.05 * abs(step), min_step_mm) if math.isfinite(step) else min_step_mm
+    outside = np.flatnonzero(~(np.abs(e) < band))
+    settle = 0.0 if outside.size == 0 else (1.0 if outside[-1] == n - 1 else (outside[-1] + 1) / n)
+    sig = np.sign(e[np.abs(e) > min_step_mm])
+    crossings = float(np.count_nonzero(sig[1:] != sig[:-1])) / n * 10.0 if sig.size > 1 else 0.0
+    return settle, crossings
 
 
 def features_from_observation(
@@ -179,8 +216,10 @@ def features_from_observation(
     axis: str = "axial",
     scale_mm: float = SCALE_MM,
     min_step_mm: float = MIN_STEP_MM,
+    features: str = "paper",
 ) -> np.ndarray:
-    """:func:`window_features` of a live tuner's observation (the gains of ``axis``).
+    """:func:`window_features` of a live tuner's observation (the gains of ``axis``; the link
+    figures the tuner node measured, for the ``"adaptive"`` set).
 
     Example:
         >>> import numpy as np
@@ -195,7 +234,8 @@ def features_from_observation(
     except KeyError:
         raise ValueError(f"observation has gains for {sorted(obs.gains)}: expected {axis!r}") from None
     return window_features(obs.errors_mm, obs.setpoint_mm, gains, bounds, scale_mm=scale_mm,
-                           min_step_mm=min_step_mm)
+                           min_step_mm=min_step_mm, features=features,
+                           latency_s=obs.latency_s, loss=obs.state_loss)
 
 
 # -- reward (Eq. 8-9) ----------------------------------------------------------------------------
@@ -234,15 +274,31 @@ def fast_converged(errors_mm: np.ndarray, *, epsilon_mm: float, fraction: float 
     return bool(tail.size > 0 and np.all(np.abs(tail) < epsilon_mm))
 
 
+#: Reward kinds: the paper's Eq. 8-9, and Eq. 8-9 plus a log-error term (``"log"``).
+REWARD_KINDS = ("paper", "log")
+#: The log term's floor (mm): errors below it pay no more (a tenth of an encoder count).
+LOG_FLOOR_MM = 1e-4
+
+
 @dataclass(frozen=True)
 class RewardParams:
-    """Parameters of the Eq. 8-9 reward (mm); validated at construction."""
+    """Parameters of the Eq. 8-9 reward (mm); validated at construction.
+
+    ``kind="log"`` adds ``log10(epsilon / max(e, LOG_FLOOR_MM))`` clipped to [-3, 3]: Eq. 9
+    pays the same for every error inside ``epsilon``, so it cannot tell a good tuning from the
+    best one; the log term keeps paying for each halving of the error below it (and charges
+    for each doubling above), which an adaptive tuner needs on plants whose best fixed PID
+    reaches a tenth of ``epsilon``.
+    """
 
     epsilon_mm: float = 0.005
     sigma_mm: float = 0.05
     fast_conv_fraction: float = 0.8
+    kind: str = "paper"
 
     def __post_init__(self) -> None:
+        if self.kind not in REWARD_KINDS:
+            raise ValueError(f"reward kind = {self.kind!r}: expected one of {', '.join(REWARD_KINDS)}")
         for name, lo in (("epsilon_mm", 0.0), ("sigma_mm", 0.0)):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > lo):
@@ -271,4 +327,8 @@ class RewardParams:
         fc = fast_converged(errors_mm, epsilon_mm=self.epsilon_mm,
                             fraction=self.fast_conv_fraction)
         k = reward_kernel(e, epsilon_mm=self.epsilon_mm, fast_conv=fc)
-        return k + self.gaussian(e), k, fc
+        r = k + self.gaussian(e)
+        if self.kind == "log":
+            r += (min(3.0, max(-3.0, math.log10(self.epsilon_mm / max(e, LOG_FLOOR_MM))))
+                  if math.isfinite(e) else -3.0)
+        return r, k, fc

@@ -80,6 +80,9 @@ class TunerNode:
         self._next_tune: float | None = None
         self._next_pub: float | None = None
         self._errors: list[float] = []
+        self._ages: list[float] = []  # receive time - send time of the period's states
+        self._sim_t: list[float] = []
+        self._state_dt: float | None = None  # the slave's state period, as seen here
         self.last_state: State | None = None
         self._decode = Decoder(State, log)
         self._pending: tuple[float, TuningObservation] | None = None
@@ -132,6 +135,8 @@ class TunerNode:
         for st in self._decode(self._inbox.drain(now, 0.5 * self.period)):
             self.last_state = st
             self._errors.append(st.ex * 1e3)
+            self._ages.append(now - st.t)
+            self._sim_t.append(st.sim_t)
 
     def observe(self, now: float) -> TuningObservation | None:
         """The observation the tuner will be handed at ``now`` if a decision is due then
@@ -148,10 +153,26 @@ class TunerNode:
             setpoint_mm = (st.sp_x if st.sp_x is not None else st.ex + st.x) * 1e3
             a, r = st.gains_axial, st.gains_rotation
             gains = {"axial": Gains(a.kp, a.ki, a.kd), "rotation": Gains(r.kp, r.ki, r.kd)}
+        latency, loss = self._link_figures()
         obs = TuningObservation(t=now, setpoint_mm=setpoint_mm,
-                                errors_mm=np.array(self._errors, dtype=np.float64), gains=gains)
+                                errors_mm=np.array(self._errors, dtype=np.float64), gains=gains,
+                                latency_s=latency, state_loss=loss)
         self._pending = (now, obs)
         return obs
+
+    def _link_figures(self) -> tuple[float, float]:
+        """(mean state age, fraction of expected states missing) of the period so far."""
+        if len(self._sim_t) >= 2:
+            gaps = np.diff(np.sort(np.asarray(self._sim_t)))
+            gaps = gaps[gaps > 0]
+            if gaps.size:
+                dt = float(np.min(gaps))
+                self._state_dt = dt if self._state_dt is None else min(self._state_dt, dt)
+        latency = float(np.mean(self._ages)) if self._ages else 0.0
+        if self._state_dt is None:
+            return latency, 0.0
+        expected = max(1, round(self.tune_period / self._state_dt))
+        return latency, max(0.0, 1.0 - len(self._errors) / expected)
 
     def step(self, now: float) -> None:
         """Take in state; at the end of each tuning period, tune and publish."""
@@ -165,6 +186,8 @@ class TunerNode:
         else:
             self._pending = None
             self._errors = []
+            self._ages = []
+            self._sim_t = []
             self._next_tune += self.tune_period
             self.decisions += 1
             new = self.tuner.update(obs)

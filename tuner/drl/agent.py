@@ -28,18 +28,18 @@ Example:
 from __future__ import annotations
 
 import copy
+from collections import deque
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from tuner.drl.bounding import N_ACTIONS, BoundingActor, PolicyState
+from tuner.drl.bounding import BoundingActor, PolicyState
 from tuner.drl.config import DrlConfig
 from tuner.drl.networks import QNetwork, masked_argmax, masked_max
 from tuner.drl.replay import ReplayBuffer
 from tuner.drl.spec import EnvSpec
-from tuner.features import N_FEATURES
 
 
 def build_network(config: DrlConfig, *, seed: int = 0) -> QNetwork:
@@ -53,8 +53,8 @@ def build_network(config: DrlConfig, *, seed: int = 0) -> QNetwork:
     """
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return QNetwork(N_FEATURES, N_ACTIONS, hidden=config.lstm_hidden,
-                        dense_units=config.dense_units)
+        return QNetwork(config.n_features, config.n_actions, hidden=config.lstm_hidden,
+                        dense_units=config.dense_units, dueling=config.dueling)
 
 
 def greedy_action(net: nn.Module, stack: np.ndarray, mask: np.ndarray) -> int:
@@ -90,18 +90,25 @@ class DqnAgent:
         if spec.gain_bounds != tuple(float(v) for v in config.gain_bounds):
             raise ValueError(f"env gain bounds {spec.gain_bounds} differ from DrlConfig.gain_bounds "
                              f"{config.gain_bounds}: build the env with the config's bounds")
+        for name, env_name in (("features", "features"), ("actions", "actions"),
+                               ("reward", "reward_kind")):
+            if getattr(config, name) != getattr(spec, env_name):
+                raise ValueError(f"env {env_name} {getattr(spec, env_name)!r} differs from "
+                                 f"DrlConfig.{name} {getattr(config, name)!r}: build the env from "
+                                 "the config (cathlab.training.make_env)")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed = {seed!r}: expected an integer >= 0")
         self.config = config
         self.spec = spec
         self.seed = int(seed)
-        self.bounding = BoundingActor(spec.bounds, spec.discrete_factor)
+        self.bounding = BoundingActor(spec.bounds, spec.discrete_factor, actions=spec.actions)
         self.online = build_network(config, seed=self.seed)
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate)
         self.replay = ReplayBuffer(config.replay_capacity, window=config.window,
-                                   n_features=N_FEATURES, n_actions=N_ACTIONS)
+                                   n_features=config.n_features, n_actions=config.n_actions)
+        self._nstep: deque[tuple[np.ndarray, int, float, np.ndarray, bool, np.ndarray]] = deque()
         self.rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(1,)))
         self.steps = 0
         self.updates = 0
@@ -131,7 +138,8 @@ class DqnAgent:
     # -- acting --------------------------------------------------------------------------------
     def new_state(self) -> PolicyState:
         """An empty per-run state (window, commanded gains) for this agent's bounds."""
-        return PolicyState(self.bounding, window=self.config.window, n_features=N_FEATURES)
+        return PolicyState(self.bounding, window=self.config.window,
+                           n_features=self.config.n_features)
 
     @property
     def epsilon(self) -> float:
@@ -151,8 +159,16 @@ class DqnAgent:
     # -- learning ------------------------------------------------------------------------------
     def observe(self, state: np.ndarray, action: int, reward: float, next_state: np.ndarray,
                 done: bool, next_mask: np.ndarray) -> float | None:
-        """Store a transition, count the step, learn and sync when due; the loss if it learnt."""
-        self.replay.add(state, action, reward, next_state, done, next_mask)
+        """Store a transition, count the step, learn and sync when due; the loss if it learnt.
+
+        With ``n_step > 1`` the replay receives n-step transitions: the discounted sum of the
+        next n rewards, bootstrapped from the state n steps on (fewer at an episode's end:
+        call :meth:`end_episode` when one is truncated)."""
+        self._nstep.append((state, action, reward, next_state, done, next_mask))
+        if done:
+            self._flush(len(self._nstep))
+        elif len(self._nstep) >= self.config.n_step:
+            self._flush(1)
         self.steps += 1
         cfg = self.config
         loss = None
@@ -161,6 +177,25 @@ class DqnAgent:
         if self.steps % cfg.target_sync_every == 0:
             self.sync_target()
         return loss
+
+    def end_episode(self) -> None:
+        """Store the n-step transitions still pending at a truncated episode's end."""
+        self._flush(len(self._nstep))
+
+    def _flush(self, count: int) -> None:
+        """Store the ``count`` oldest pending transitions as n-step ones (each summing the
+        rewards from it to the newest pending one)."""
+        gamma = self.config.gamma
+        for _ in range(count):
+            items = list(self._nstep)
+            ret, disc = 0.0, 1.0
+            for _s, _a, r, _s2, _d, _m in items:
+                ret += disc * r
+                disc *= gamma
+            s0, a0 = items[0][0], items[0][1]
+            _, _, _, s_last, done, m_last = items[-1]
+            self.replay.add(s0, a0, ret, s_last, done, m_last, discount=disc)
+            self._nstep.popleft()
 
     def learn(self) -> float:
         """One gradient step on a replayed minibatch; returns the loss."""
@@ -172,6 +207,7 @@ class DqnAgent:
         s2 = torch.from_numpy(b.next_states)
         done = torch.from_numpy(b.dones)
         m2 = torch.from_numpy(b.next_masks)
+        disc = torch.from_numpy(b.discounts)
         with torch.no_grad():
             q_next = self.target(s2)
             if cfg.double_dqn:
@@ -179,7 +215,7 @@ class DqnAgent:
                 v_next = q_next.gather(1, a2[:, None])[:, 0]
             else:
                 v_next = masked_max(q_next, m2)
-            y = r + cfg.gamma * (1.0 - done) * v_next
+            y = r + disc * (1.0 - done) * v_next
         q = self.online(s).gather(1, a[:, None])[:, 0]
         if cfg.loss == "huber":
             loss = nn.functional.smooth_l1_loss(q, y)

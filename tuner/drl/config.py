@@ -22,6 +22,9 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from tuner.actions import ACTION_SETS
+from tuner.features import FEATURE_SETS, REWARD_KINDS
+
 #: Losses the learner can minimise on the TD error.
 LOSSES = ("huber", "mse")
 #: Start-gain choices of the tuning env (``cathlab.env.BASE_GAIN_CHOICES``).
@@ -69,6 +72,14 @@ class DrlConfig:
         max_grad_norm: gradient-norm clip (0 disables).
         double_dqn: Double-DQN targets (off: the paper's Eq. 6 is the plain DQN target).
         torch_threads: CPU threads while training (1: deterministic and polite).
+        features: the observation layout (``"paper"``: Eq. 8's window features and the gains;
+            ``"adaptive"``: also settling, oscillation, the link's latency and loss).
+        actions: the discrete action set (``"paper"``: one gain by one factor; ``"coarse"``:
+            also by three factors at once).
+        reward: ``"paper"`` (Eq. 8-9) or ``"log"`` (plus a log-error term below epsilon).
+        n_step: returns over n env steps in the TD target (1: the paper's one-step target).
+        dueling: a dueling head (separate value and advantage streams over the third dense
+            layer; off: the paper's four dense layers).
 
     Example:
         >>> DrlConfig(window=8).window
@@ -98,6 +109,11 @@ class DrlConfig:
     max_grad_norm: float = 10.0
     double_dqn: bool = False
     torch_threads: int = 1
+    features: str = "paper"
+    actions: str = "paper"
+    reward: str = "paper"
+    n_step: int = 1
+    dueling: bool = False
 
     def __post_init__(self) -> None:
         # JSON round trips give lists: store tuples so equality and hashing hold
@@ -143,9 +159,16 @@ class DrlConfig:
         if self.loss not in LOSSES:
             raise ValueError(f"DrlConfig.loss = {self.loss!r}: expected one of {', '.join(LOSSES)}")
         _num("max_grad_norm", self.max_grad_norm, "a norm >= 0 (0 disables)", self.max_grad_norm >= 0)
-        if not isinstance(self.double_dqn, bool):
-            raise ValueError(f"DrlConfig.double_dqn = {self.double_dqn!r}: expected a bool")
+        for name in ("double_dqn", "dueling"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected a bool")
         _int("torch_threads", self.torch_threads, 1, 256)
+        for name, allowed in (("features", FEATURE_SETS), ("actions", ACTION_SETS),
+                              ("reward", REWARD_KINDS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected one of "
+                                 f"{', '.join(allowed)}")
+        _int("n_step", self.n_step, 1, 100)
 
     def epsilon(self, step: int) -> float:
         """Exploration probability after ``step`` env steps (linear, then flat at the end).
@@ -159,6 +182,14 @@ class DrlConfig:
         if frac >= 1.0:
             return self.epsilon_end
         return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
+
+    @property
+    def n_features(self) -> int:
+        return len(FEATURE_SETS[self.features])
+
+    @property
+    def n_actions(self) -> int:
+        return len(ACTION_SETS[self.actions])
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (tuples become lists)."""

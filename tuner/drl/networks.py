@@ -31,7 +31,7 @@ class QNetwork(nn.Module):
     """
 
     def __init__(self, n_features: int, n_actions: int, *, hidden: int = 64,
-                 dense_units: Sequence[int] = (64, 64, 64)) -> None:
+                 dense_units: Sequence[int] = (64, 64, 64), dueling: bool = False) -> None:
         super().__init__()
         if len(dense_units) != 3:
             raise ValueError(f"dense_units = {tuple(dense_units)!r}: expected three hidden widths")
@@ -41,13 +41,23 @@ class QNetwork(nn.Module):
         for u in dense_units:
             layers += [nn.Linear(width, u), nn.ReLU()]
             width = u
-        layers.append(nn.Linear(width, n_actions))
-        self.head = nn.Sequential(*layers)
+        self.dueling = dueling
+        if dueling:  # Q = V + A - mean(A) over the third dense layer (Wang et al. 2016)
+            self.head = nn.Sequential(*layers)
+            self.value = nn.Linear(width, 1)
+            self.advantage = nn.Linear(width, n_actions)
+        else:
+            layers.append(nn.Linear(width, n_actions))
+            self.head = nn.Sequential(*layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Q-values ``(batch, n_actions)`` of windows ``(batch, W, n_features)``."""
         out, _ = self.lstm(x)
-        return self.head(out[:, -1])
+        h = self.head(out[:, -1])
+        if not self.dueling:
+            return h
+        a = self.advantage(h)
+        return self.value(h) + a - a.mean(dim=1, keepdim=True)
 
 
 def masked_argmax(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -52,13 +52,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from tuner.actions import DISCRETE_ACTIONS
+from tuner.actions import ACTION_SETS, action_names
 from tuner.drl.agent import DqnAgent, build_network, greedy_action
-from tuner.drl.bounding import ACTION_NAMES, N_ACTIONS, BoundingActor, PolicyState
+from tuner.drl.bounding import BoundingActor, PolicyState
 from tuner.drl.config import DrlConfig
 from tuner.drl.errors import PolicyError, PolicyNotFoundError
 from tuner.drl.spec import EnvSpec
-from tuner.features import FEATURE_NAMES, N_FEATURES
+from tuner.features import FEATURE_SETS
 from tuner.files import atomic_write
 
 FORMAT = "cathlab-drl-policy"
@@ -111,12 +111,14 @@ def package_versions() -> dict[str, str]:
             "python": platform.python_version()}
 
 
-def observation_layout(window: int) -> dict[str, Any]:
-    return {"feature_names": list(FEATURE_NAMES), "n_features": N_FEATURES, "window": window}
+def observation_layout(window: int, features: str = "paper") -> dict[str, Any]:
+    names = FEATURE_SETS[features]
+    return {"feature_names": list(names), "n_features": len(names), "window": window}
 
 
-def action_set() -> dict[str, Any]:
-    return {"names": list(ACTION_NAMES), "table": [list(a) for a in DISCRETE_ACTIONS]}
+def action_set(actions: str = "paper") -> dict[str, Any]:
+    table = ACTION_SETS[actions]
+    return {"names": list(action_names(table)), "table": [list(a) for a in table]}
 
 
 # -- saving ----------------------------------------------------------------------------------------
@@ -143,8 +145,8 @@ def save_policy(agent: DqnAgent, path: str | Path, metadata: dict[str, Any] | No
         "format_version": FORMAT_VERSION,
         "config": agent.config.to_dict(),
         "env_spec": agent.spec.to_dict(),
-        "observation": observation_layout(agent.config.window),
-        "actions": action_set(),
+        "observation": observation_layout(agent.config.window, agent.config.features),
+        "actions": action_set(agent.config.actions),
         "versions": package_versions(),
         "seed": agent.seed,
         "env_kwargs": jsonable(agent.env_kwargs),
@@ -185,7 +187,7 @@ class Policy:
         self.spec = spec
         self.metadata = metadata
         self.path = path
-        self.bounding = BoundingActor(spec.bounds, spec.discrete_factor)
+        self.bounding = BoundingActor(spec.bounds, spec.discrete_factor, actions=spec.actions)
 
     @classmethod
     def from_agent(cls, agent: DqnAgent) -> Policy:
@@ -196,7 +198,8 @@ class Policy:
         return cls(net, agent.config, agent.spec, {"seed": agent.seed})
 
     def new_state(self) -> PolicyState:
-        return PolicyState(self.bounding, window=self.config.window, n_features=N_FEATURES)
+        return PolicyState(self.bounding, window=self.config.window,
+                           n_features=self.config.n_features)
 
     def greedy(self, stack: np.ndarray, mask: np.ndarray) -> int:
         """The allowed action with the largest Q-value."""
@@ -263,29 +266,36 @@ def load_policy(path: str | Path) -> Policy:
     if not isinstance(meta, dict):
         raise PolicyError(f"policy file {path} is corrupt: metadata is not a JSON object")
 
-    obs = meta.get("observation") or {}
-    _expect(obs.get("n_features") == N_FEATURES, path,
-            f"observation size {obs.get('n_features')!r}, this cathlab computes {N_FEATURES}")
-    names = obs.get("feature_names")
-    if names != list(FEATURE_NAMES):
-        if isinstance(names, list):
-            pairs = enumerate(zip(names, FEATURE_NAMES, strict=False))
-            diff = ", ".join(f"{i}: {a!r} != {b!r}" for i, (a, b) in pairs if a != b) or "length"
-        else:
-            diff = repr(names)
-        _expect(False, path, f"feature names differ ({diff}); expected {list(FEATURE_NAMES)}")
-    acts = meta.get("actions") or {}
-    table = acts.get("table")
-    _expect(isinstance(table, list) and len(table) == N_ACTIONS, path,
-            f"action count {len(table) if isinstance(table, list) else table!r}, this cathlab "
-            f"has {N_ACTIONS}")
-    _expect(table == [list(a) for a in DISCRETE_ACTIONS], path,
-            f"action set {table!r}, expected {[list(a) for a in DISCRETE_ACTIONS]}")
     try:
         config = DrlConfig.from_dict(meta.get("config"))
         spec = EnvSpec.from_dict(meta.get("env_spec"))
     except (TypeError, ValueError) as exc:
         raise PolicyError(f"policy file {path} is incompatible: {exc}") from exc
+    feature_names = list(FEATURE_SETS[config.features])
+    table_expected = [list(a) for a in ACTION_SETS[config.actions]]
+    obs = meta.get("observation") or {}
+    _expect(obs.get("n_features") == len(feature_names), path,
+            f"observation size {obs.get('n_features')!r}, this cathlab computes "
+            f"{len(feature_names)}")
+    names = obs.get("feature_names")
+    if names != feature_names:
+        if isinstance(names, list):
+            pairs = enumerate(zip(names, feature_names, strict=False))
+            diff = ", ".join(f"{i}: {a!r} != {b!r}" for i, (a, b) in pairs if a != b) or "length"
+        else:
+            diff = repr(names)
+        _expect(False, path, f"feature names differ ({diff}); expected {feature_names}")
+    acts = meta.get("actions") or {}
+    table = acts.get("table")
+    _expect(isinstance(table, list) and len(table) == len(table_expected), path,
+            f"action count {len(table) if isinstance(table, list) else table!r}, this cathlab "
+            f"has {len(table_expected)}")
+    _expect(table == table_expected, path, f"action set {table!r}, expected {table_expected}")
+    _expect((config.features, config.actions, config.reward) ==
+            (spec.features, spec.actions, spec.reward_kind), path,
+            f"config and env spec disagree on features/actions/reward: "
+            f"{(config.features, config.actions, config.reward)} vs "
+            f"{(spec.features, spec.actions, spec.reward_kind)}")
     _expect(obs.get("window") == config.window, path,
             f"observation window {obs.get('window')!r} differs from config.window {config.window}")
 

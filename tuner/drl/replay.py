@@ -33,6 +33,7 @@ class Batch(NamedTuple):
     next_states: np.ndarray
     dones: np.ndarray
     next_masks: np.ndarray
+    discounts: np.ndarray
 
 
 class ReplayBuffer:
@@ -48,6 +49,8 @@ class ReplayBuffer:
         self.rewards = np.zeros(capacity, dtype=np.float32)
         self.dones = np.zeros(capacity, dtype=np.float32)
         self.next_masks = np.zeros((capacity, n_actions), dtype=bool)
+        #: gamma^k of each transition's bootstrap (k env steps ahead: n-step returns)
+        self.discounts = np.zeros(capacity, dtype=np.float32)
         self._next = 0
         self._size = 0
         self.added = 0
@@ -56,8 +59,9 @@ class ReplayBuffer:
         return self._size
 
     def add(self, state: np.ndarray, action: int, reward: float, next_state: np.ndarray,
-            done: bool, next_mask: np.ndarray) -> None:
-        """Store one transition, overwriting the oldest when full."""
+            done: bool, next_mask: np.ndarray, discount: float = 1.0) -> None:
+        """Store one transition (``discount``: the bootstrap's gamma^k), overwriting the oldest
+        when full."""
         i = self._next
         self.states[i] = state
         self.actions[i] = action
@@ -65,6 +69,7 @@ class ReplayBuffer:
         self.next_states[i] = next_state
         self.dones[i] = float(done)
         self.next_masks[i] = next_mask
+        self.discounts[i] = discount
         self._next = (i + 1) % self.capacity
         self._size = min(self._size + 1, self.capacity)
         self.added += 1
@@ -75,4 +80,5 @@ class ReplayBuffer:
             raise ValueError("sample() from an empty replay buffer: add transitions first")
         idx = rng.integers(0, self._size, batch_size)
         return Batch(self.states[idx], self.actions[idx], self.rewards[idx],
-                     self.next_states[idx], self.dones[idx], self.next_masks[idx])
+                     self.next_states[idx], self.dones[idx], self.next_masks[idx],
+                     self.discounts[idx])

@@ -28,11 +28,22 @@ from typing import Any
 import numpy as np
 
 from slave import GainBounds
+from tuner.actions import ACTION_SETS
 from tuner.base import TuningObservation
-from tuner.features import MIN_STEP_MM, RewardParams, features_from_observation
+from tuner.features import (
+    FEATURE_SETS,
+    MIN_STEP_MM,
+    REWARD_KINDS,
+    RewardParams,
+    features_from_observation,
+    window_features,
+)
 
 #: The spec fields that change what a policy observes or commands.
-ACTING_FIELDS = ("period_s", "gain_bounds", "discrete_factor", "error_scale_mm", "min_step_mm")
+ACTING_FIELDS = ("period_s", "gain_bounds", "discrete_factor", "error_scale_mm", "min_step_mm",
+                 "features", "actions")
+#: The spec fields that are names, not numbers.
+_TEXT_FIELDS = ("features", "actions", "reward_kind")
 
 
 @dataclass(frozen=True)
@@ -49,10 +60,22 @@ class EnvSpec:
     fast_conv_fraction: float
     error_limit_mm: float
     unstable_reward: float
+    #: The observation layout (:data:`tuner.features.FEATURE_SETS`), the discrete action set
+    #: (:data:`tuner.actions.ACTION_SETS`) and the reward kind.
+    features: str = "paper"
+    actions: str = "paper"
+    reward_kind: str = "paper"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "gain_bounds", tuple(float(v) for v in self.gain_bounds))
+        for name, allowed in (("features", FEATURE_SETS), ("actions", ACTION_SETS),
+                              ("reward_kind", REWARD_KINDS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"EnvSpec.{name} = {getattr(self, name)!r}: expected one of "
+                                 f"{', '.join(allowed)}")
         for f in fields(self):
+            if f.name in _TEXT_FIELDS:
+                continue
             v = getattr(self, f.name)
             vals = v if isinstance(v, tuple) else (v,)
             if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
@@ -61,7 +84,7 @@ class EnvSpec:
         GainBounds(*self.gain_bounds)  # validates lo < hi
         if not self.gain_bounds[0] > 0:
             raise ValueError(f"EnvSpec.gain_bounds = {self.gain_bounds!r}: expected lo > 0")
-        RewardParams(self.epsilon_mm, self.sigma_mm, self.fast_conv_fraction)
+        self.reward_params  # noqa: B018 (validates the reward's parameters)
 
     @classmethod
     def from_env(cls, env: Any) -> EnvSpec:
@@ -78,6 +101,9 @@ class EnvSpec:
             fast_conv_fraction=float(rp.fast_conv_fraction),
             error_limit_mm=float(env.error_limit_mm),
             unstable_reward=float(env.unstable_reward),
+            features=env.features,
+            actions=env.rule.actions,
+            reward_kind=rp.kind,
         )
 
     @property
@@ -86,12 +112,26 @@ class EnvSpec:
 
     @property
     def reward_params(self) -> RewardParams:
-        return RewardParams(self.epsilon_mm, self.sigma_mm, self.fast_conv_fraction)
+        return RewardParams(self.epsilon_mm, self.sigma_mm, self.fast_conv_fraction,
+                            self.reward_kind)
 
-    def features(self, obs: TuningObservation) -> np.ndarray:
+    @property
+    def n_features(self) -> int:
+        return len(FEATURE_SETS[self.features])
+
+    @property
+    def n_actions(self) -> int:
+        return len(ACTION_SETS[self.actions])
+
+    def observe(self, obs: TuningObservation) -> np.ndarray:
         """The observation vector of a live window, as the env computes it."""
         return features_from_observation(obs, self.bounds, scale_mm=self.error_scale_mm,
-                                         min_step_mm=self.min_step_mm)
+                                         min_step_mm=self.min_step_mm, features=self.features)
+
+    def start_observation(self, gains: Any) -> np.ndarray:
+        """The observation of the reset: an all-zero window at the start gains."""
+        return window_features(np.zeros(2), 0.0, gains, self.bounds, scale_mm=self.error_scale_mm,
+                               min_step_mm=self.min_step_mm, features=self.features)
 
     def reward(self, errors_mm: np.ndarray) -> tuple[float, bool]:
         """``(reward, unstable)`` of a window, as the env scores it: the Eq. 8-9 reward, or
@@ -126,6 +166,7 @@ class EnvSpec:
         if not isinstance(data, dict):
             raise ValueError(f"EnvSpec data = {data!r}: expected a dict")
         names = {f.name for f in fields(cls)}
+        data = {**{k: "paper" for k in _TEXT_FIELDS}, **data}  # files written before the sets
         if set(data) != names:
             raise ValueError(f"EnvSpec: missing keys {sorted(names - set(data))}, unknown keys "
                              f"{sorted(set(data) - names)}")

@@ -70,11 +70,13 @@ def check_env(config: DrlConfig, env: Any, *, evaluation: bool = False) -> None:
     """Refuse an env that does not match ``config``: discrete actions, the config's gain bounds,
     ``steps`` tuning turns and ``zero_first`` (and, for training, its base-gain draw)."""
     want = {"discrete": True, "episode_steps": config.steps,
-            "bounds": GainBounds(*config.gain_bounds), "zero_first": config.zero_first}
+            "bounds": GainBounds(*config.gain_bounds), "zero_first": config.zero_first,
+            "features": config.features, "actions": config.actions, "reward": config.reward}
     if not evaluation:
         want["base_gains"] = config.base_gains
+    got_of = {"actions": lambda: env.rule.actions, "reward": lambda: env.reward_params.kind}
     for key, value in want.items():
-        got = getattr(env, key, None)
+        got = got_of[key]() if key in got_of else getattr(env, key, None)
         if got != value:
             raise ValueError(f"env.{key} = {got!r} disagrees with the DRL config ({value!r}): "
                              "build the env from the config (cathlab.training.make_env)")
@@ -124,6 +126,7 @@ def train(
                 finals.append(float(info["final_error_mm"]))
                 if terminated or truncated:
                     break
+            agent.end_episode()  # a truncated episode's pending n-step transitions
             bar.update(len(rewards))
             row = {
                 "episode": ep,

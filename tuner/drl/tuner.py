@@ -44,7 +44,6 @@ import numpy as np
 from slave import Gains
 from tuner.base import FixedTuner, Tuner, TuningObservation
 from tuner.drl.errors import PolicyError
-from tuner.features import window_features
 
 if TYPE_CHECKING:
     from tuner.drl.agent import DqnAgent
@@ -145,9 +144,7 @@ class DrlTuner(Tuner):
             raise ValueError(f"reset gains have axes {sorted(gains)}: expected 'axial'") from None
         if seed is not None and self.agent is not None:
             self.agent.rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
-        obs0 = window_features(np.zeros(2), 0.0, start, self.spec.bounds,
-                               scale_mm=self.spec.error_scale_mm, min_step_mm=self.spec.min_step_mm)
-        self.state.begin(obs0, start)
+        self.state.begin(self.spec.start_observation(start), start)
         self._prev = None
         new = self._choose_and_command()
         return {**gains, "axial": new}
@@ -158,7 +155,7 @@ class DrlTuner(Tuner):
         if errors.ndim != 1 or errors.size < 2:
             self.skipped += 1  # too few samples for the window features: keep the gains
             return None
-        feats = self.spec.features(obs)
+        feats = self.spec.observe(obs)
         self.windows += 1
         before = self.state.gains
         self.state.push(feats)
