@@ -1,30 +1,27 @@
-"""Sample efficiency of the DRL-PID agent against the Stable-Baselines3 peers, measured in one run.
+"""Sample efficiency of the adaptive DRL-PID against the Stable-Baselines3 peers, measured in one
+run, on the same env, budgets and evaluation.
 
-For each algorithm and seed, one training run up to the largest budget; at every budget on the
-way (``--budgets``, env steps) the current policy is evaluated greedily on held-out setpoints
-(env seed ``10_000 + seed``, ``--eval-episodes`` episodes, starting from the paper's base gains
-clipped into the bounds): the mean |final error| of the tracking windows, in mm. The table shows
-mean +- std across seeds. Evaluating one run at nested budgets is the usual learning-curve
-protocol; it differs from separate runs per budget only where a schedule depends on the total
-budget (SB3 DQN's exploration fraction is of the largest budget).
+For each algorithm and seed, one training run up to the largest budget on the adaptive MDP
+(``scenarios/adaptive.toml``: plant and link drawn per episode, the adaptive observation, the
+log-error reward, tuning bounds [0.01, 10], 100-step episodes of 1 s periods, gamma 0.85); at
+every budget on the way (``--budgets``, env steps) the current greedy policy is evaluated on
+held-out conditions of the benchmark suite (``--conditions``, evaluation seeds disjoint from
+training, start at the paper's base gains) and scored as the benchmark scores: the final error
+of the windows after the warm-up, normalised by re-autotuned ZN's on the same condition and
+seed (``ZN / algorithm``: > 1 beats ZN). The table shows the IQM over seeds x conditions with
+a stratified-bootstrap 95 % CI (rliable). Algorithms:
 
-Algorithms (all on the paper's MDP: rigid plant, 1 s tuning period, 100-step episodes, random
-base gains at every reset, Eq. 8-9 reward; all with the paper's gamma = 0.85, the discount that
-defines the objective):
-
-* ``drl``: ours (:mod:`tuner.drl`, paper defaults) on ``cathlab/PidTuningDiscrete-v0``;
-* ``sac``, ``td3``: SB3 defaults on ``cathlab/PidTuning-v0`` (continuous); TD3 with
-  ``NormalActionNoise(0, 0.1)`` as in the SB3 docs (its default has no exploration noise);
-* ``dqn``: SB3 defaults on ``cathlab/PidTuningDiscrete-v0`` except ``target_update_interval=100``
-  (one episode, our tau: the default 10 000 exceeds the smaller budgets, so the target would
-  never be updated).
+* ``drl``: ours, :data:`tuner.drl.config.PRESETS` ``adaptive`` (discrete, 13 actions);
+* ``drl-paper``: the paper's agent (``paper`` preset) on the same env;
+* ``sac``, ``ppo``: SB3 defaults on the continuous env (``cathlab/PidTuning-v0``);
+* ``rppo``: sb3-contrib's RecurrentPPO (LSTM policy) on the continuous env.
 
 Also printed: the wall time of a 2,000-step training run of ours against 2,000 raw env steps
 with random actions, measured in the same run before the workers start (goal: <= 60 s).
 
-    python bench/sample_efficiency.py [--budgets 2000,5000,20000] [--seeds 5] [--workers 2]
-                                      [--algos drl,sac,td3,dqn] [--eval-episodes 3] [--quick]
-                                      [--json results.json]
+    python bench/sample_efficiency.py [--budgets 5000,20000] [--seeds 5] [--workers 2]
+                                      [--algos drl,drl-paper,sac,ppo,rppo] [--quick]
+                                      [--conditions nominal,mass_x2,tau_x2,loop_50]
 """
 
 from __future__ import annotations
@@ -32,7 +29,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing
 import sys
 import time
 from dataclasses import replace
@@ -41,26 +37,72 @@ from typing import Any
 
 import numpy as np
 
-ALGOS = ("drl", "sac", "td3", "dqn")
-EVAL_SEED0 = 10_000
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+ALGOS = ("drl", "drl-paper", "sac", "ppo", "rppo")
+NAMES = {"drl": "drl (ours, adaptive DQN)", "drl-paper": "drl (the paper's DQN)",
+         "sac": "SB3 SAC", "ppo": "SB3 PPO", "rppo": "sb3-contrib RecurrentPPO"}
+EVAL_SEED0 = 40_000
+WARMUP = 20
 
 
-def _env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
-    return {"period_s": args.period}
+def _base():
+    from cathlab.scenario import load_scenario
+
+    return load_scenario(ROOT / "scenarios" / "adaptive.toml")
 
 
-def _drl_config(args: argparse.Namespace):
-    from tuner.drl import DrlConfig
+def _config(algo: str, steps: int):
+    from tuner.drl.config import PRESETS
 
-    return DrlConfig(steps=args.steps, zero_first=min(10, args.steps - 1))
+    cfg = PRESETS["paper" if algo == "drl-paper" else "adaptive"]
+    return replace(cfg, steps=steps, zero_first=min(10, steps - 1), gain_bounds=(0.01, 10.0))
 
 
-def _sb3_env(args: argparse.Namespace, *, discrete: bool, base_gains: str):
+def _eval_env(cond: str, setpoints: int, *, discrete: bool, algo: str):
+    """The held-out condition as a (non-randomised) env, from the paper's base gains."""
     from cathlab.env import PidTuningEnv
+    from experiments.conditions import condition
 
-    cfg = _drl_config(args)
-    return PidTuningEnv(discrete=discrete, episode_steps=args.steps, zero_first=cfg.zero_first,
-                        base_gains=base_gains, **_env_kwargs(args))
+    cfg = _config(algo, setpoints)
+    s = condition(_base(), cond)
+    return PidTuningEnv(s, discrete=discrete, episode_steps=setpoints, zero_first=10,
+                        base_gains="paper", features=cfg.features, actions=cfg.actions,
+                        reward=cfg.reward, randomize=False)
+
+
+def zn_errors(args: argparse.Namespace) -> dict[tuple[str, int], float]:
+    """Re-autotuned ZN's scored error per (condition, evaluation seed)."""
+    from cathlab.autotune import autotune_zn
+    from cathlab.lockstep import run_lockstep
+    from cathlab.tuners import TunedGains
+    from experiments.conditions import condition
+
+    out = {}
+    for c in args.conditions:
+        s = condition(_base(), c)
+        s = s.edit(setpoints={**s.setpoints, "count": args.setpoints})
+        g = autotune_zn(s).gains
+        for k in range(args.seeds):
+            r = run_lockstep(s, tuner=TunedGains("zn", {"axial": g, "rotation": s.controller.rotation}),
+                             seed=EVAL_SEED0 + k, trace=False)
+            out[(c, k)] = float(r.metrics.final_errors_mm()[WARMUP:].mean())
+    return out
+
+
+def _score(chooser_for, algo: str, args: argparse.Namespace, seed: int, discrete: bool
+           ) -> dict[str, float]:
+    from tuner.drl.train import rollout_final_errors
+
+    out = {}
+    for c in args.conditions:
+        env = _eval_env(c, args.setpoints, discrete=discrete, algo=algo)
+        r = rollout_final_errors(env, chooser_for(env), seed=EVAL_SEED0 + seed, episodes=1,
+                                 skip=WARMUP)
+        out[c] = r.mean_mm
+        env.close()
+    return out
 
 
 def run_job(job: tuple[str, int, dict]) -> dict[str, Any]:
@@ -70,49 +112,59 @@ def run_job(job: tuple[str, int, dict]) -> dict[str, Any]:
     import torch
 
     torch.set_num_threads(1)
-    from cathlab.training import evaluate, train
-    from tuner.drl.train import FunctionChooser, rollout_final_errors
-
     budgets = sorted(args.budgets)
-    out: dict[str, Any] = {"algo": algo, "seed": seed, "errors": {}, "steps_at": {}}
-    eval_seed = EVAL_SEED0 + seed
+    out: dict[str, Any] = {"algo": algo, "seed": seed, "errors": {}}
     t0 = time.perf_counter()
-    if algo == "drl":
-        cfg = _drl_config(args)
+    base = _base()
+    if algo.startswith("drl"):
+        from cathlab.training import from_scenario, train
+        from tuner.drl.train import GreedyChooser
+
+        cfg, kw = from_scenario(base, _config(algo, args.steps))
         pending = list(budgets)
 
         def cb(ep: int, row: dict, agent) -> bool:
             while pending and agent.steps >= pending[0]:
                 b = pending.pop(0)
-                r = evaluate(agent, _env_kwargs(args), seed=eval_seed, episodes=args.eval_episodes)
-                out["errors"][b] = r.mean_mm
-                out["steps_at"][b] = agent.steps
+                out["errors"][b] = _score(lambda env: GreedyChooser(agent), algo, args, seed, True)
             return bool(pending)
 
         episodes = math.ceil(budgets[-1] / args.steps) + 5  # unstable episodes end early
-        train(replace(cfg, episodes=episodes), _env_kwargs(args), seed=seed, progress=False,
-              callback=cb)
+        train(replace(cfg, episodes=episodes), kw, seed=seed, progress=False, callback=cb)
     else:
-        from stable_baselines3 import DQN, SAC, TD3
+        from stable_baselines3 import PPO, SAC
         from stable_baselines3.common.callbacks import BaseCallback
-        from stable_baselines3.common.noise import NormalActionNoise
 
-        discrete = algo == "dqn"
-        env = _sb3_env(args, discrete=discrete, base_gains="random")
-        eval_env = _sb3_env(args, discrete=discrete, base_gains="paper")
+        from cathlab.env import PidTuningEnv
+        from tuner.drl.train import FunctionChooser
+
+        cfg = _config("drl", args.steps)
+        env = PidTuningEnv(base, discrete=False, episode_steps=args.steps,
+                           zero_first=cfg.zero_first, base_gains="log-uniform",
+                           features=cfg.features, reward=cfg.reward)
         common = {"gamma": 0.85, "seed": seed, "verbose": 0, "device": "cpu"}
         if algo == "sac":
             model = SAC("MlpPolicy", env, **common)
-        elif algo == "td3":
-            model = TD3("MlpPolicy", env, action_noise=NormalActionNoise(np.zeros(3), 0.1 * np.ones(3)),
-                        **common)
+        elif algo == "ppo":
+            model = PPO("MlpPolicy", env, **common)
         else:
-            model = DQN("MlpPolicy", env, target_update_interval=100, **common)
-        skip = _drl_config(args).zero_first
+            from sb3_contrib import RecurrentPPO
 
-        def predict(obs: np.ndarray) -> Any:
-            act = model.predict(obs, deterministic=True)[0]
-            return int(act) if discrete else act
+            model = RecurrentPPO("MlpLstmPolicy", env, **common)
+        recurrent = algo == "rppo"
+
+        def chooser(_env):
+            state = {"h": None, "start": True}
+
+            def predict(obs: np.ndarray) -> Any:
+                if recurrent:
+                    act, state["h"] = model.predict(obs, state=state["h"],
+                                                    episode_start=np.array([state["start"]]),
+                                                    deterministic=True)
+                    state["start"] = False
+                    return act
+                return model.predict(obs, deterministic=True)[0]
+            return FunctionChooser(predict, discrete=False)
 
         class Checkpoints(BaseCallback):
             def __init__(self) -> None:
@@ -122,35 +174,25 @@ def run_job(job: tuple[str, int, dict]) -> dict[str, Any]:
             def _on_step(self) -> bool:
                 while self.pending and self.num_timesteps >= self.pending[0]:
                     b = self.pending.pop(0)
-                    r = rollout_final_errors(eval_env, FunctionChooser(predict, discrete=discrete),
-                                             seed=eval_seed, episodes=args.eval_episodes, skip=skip)
-                    out["errors"][b] = r.mean_mm
-                    out["steps_at"][b] = self.num_timesteps
+                    out["errors"][b] = _score(chooser, algo, args, seed, False)
                 return bool(self.pending)
 
         model.learn(total_timesteps=budgets[-1], callback=Checkpoints())
+        env.close()
     out["wall_s"] = time.perf_counter() - t0
     return out
-
-
-def base_gains_error(args: argparse.Namespace) -> list[float]:
-    """The paper's base gains (clipped into the bounds), never tuned, per seed."""
-    from cathlab.training import evaluate
-
-    return [evaluate(None, _env_kwargs(args), seed=EVAL_SEED0 + s, episodes=args.eval_episodes,
-                     config=_drl_config(args)).mean_mm for s in range(args.seeds)]
 
 
 def timing(args: argparse.Namespace, n: int) -> tuple[float, float]:
     """(wall time of n raw env steps with random actions, of an n-step training run of ours)."""
     import torch
 
-    from cathlab.training import make_env, train
+    from cathlab.training import from_scenario, make_env, train
     from tuner.drl.agent import DqnAgent
     from tuner.drl.spec import EnvSpec
 
-    cfg = _drl_config(args)
-    env = make_env(cfg, _env_kwargs(args))
+    cfg, kw = from_scenario(_base(), _config("drl", args.steps))
+    env = make_env(cfg, kw)
     DqnAgent(cfg, EnvSpec.from_env(env), seed=0)  # warm-up: first Adam imports torch._dynamo
     rng = np.random.default_rng(0)
     env.reset(seed=0)
@@ -162,101 +204,81 @@ def timing(args: argparse.Namespace, n: int) -> tuple[float, float]:
     raw = time.perf_counter() - t0
     threads = torch.get_num_threads()
     t0 = time.perf_counter()
-    train(cfg, _env_kwargs(args), seed=0, episodes=math.ceil(n / args.steps), progress=False)
+    train(cfg, kw, seed=0, episodes=math.ceil(n / args.steps), progress=False)
     ours = time.perf_counter() - t0
     torch.set_num_threads(threads)
     return raw, ours
 
 
-def fmt(vals: list[float]) -> str:
-    v = np.asarray([x for x in vals if x is not None], dtype=float)
-    if v.size == 0:
-        return "n/a"
-    return f"{v.mean():.4f} ± {v.std():.4f}"
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--budgets", default="2000,5000,20000",
-                    help="comma-separated env-step budgets (default 2000,5000,20000)")
+    ap.add_argument("--budgets", default="5000,20000")
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--algos", default=",".join(ALGOS))
-    ap.add_argument("--eval-episodes", type=int, default=3)
-    ap.add_argument("--period", type=float, default=1.0, help="tuning period (s); paper: 1")
-    ap.add_argument("--steps", type=int, default=100, help="steps per episode; paper: 100")
+    ap.add_argument("--conditions", default="nominal,mass_x2,tau_x2,loop_50")
+    ap.add_argument("--setpoints", type=int, default=40, help="setpoints per evaluation run")
+    ap.add_argument("--steps", type=int, default=100, help="steps per training episode")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--timing-steps", type=int, default=2000)
     ap.add_argument("--json", type=Path, help="also write the results here")
     ap.add_argument("--quick", action="store_true",
-                    help="tiny smoke run: budgets 100,200, 1 seed, 0.1 s periods, 50-step episodes")
+                    help="tiny smoke run: budgets 60,120, 1 seed, 30-step episodes, 1 condition")
     args = ap.parse_args(argv)
     if args.quick:
-        args.budgets, args.seeds, args.eval_episodes = "100,200", 1, 1
-        args.period, args.steps, args.workers, args.timing_steps = 0.1, 50, 1, 200
+        args.budgets, args.seeds, args.conditions, args.setpoints = "60,120", 1, "nominal", 24
+        args.steps, args.workers, args.timing_steps = 30, 1, 60
     try:
         args.budgets = sorted({int(b) for b in str(args.budgets).split(",") if b.strip()})
     except ValueError:
         ap.error(f"--budgets {args.budgets!r}: expected comma-separated integers")
+    args.conditions = tuple(c for c in args.conditions.split(",") if c)
     algos = [a.strip() for a in args.algos.split(",") if a.strip()]
     bad = sorted(set(algos) - set(ALGOS))
     if bad or not algos:
         ap.error(f"--algos: unknown {bad}; expected some of {', '.join(ALGOS)}")
-    if not args.budgets or args.budgets[0] < 1 or args.seeds < 1 or args.workers < 1:
-        ap.error("--budgets, --seeds and --workers must be positive")
 
     raw, ours = timing(args, args.timing_steps)
-    print(f"wall time, {args.timing_steps} env steps ({args.period:g} s periods): raw env with "
-          f"random actions {raw:.2f} s, training ours {ours:.2f} s, ratio {ours / raw:.2f} "
-          f"(goal: training <= 60 s)", flush=True)
-
-    base = base_gains_error(args)
-    # the slowest learners first, so the workers finish together
-    order = {"sac": 0, "td3": 1, "drl": 2, "dqn": 3}
+    print(f"wall time, {args.timing_steps} env steps: raw env with random actions {raw:.2f} s, "
+          f"training ours {ours:.2f} s, ratio {ours / raw:.2f} (goal: training <= 60 s)",
+          flush=True)
+    zn = zn_errors(args)
+    order = {"sac": 0, "rppo": 1, "drl": 2, "drl-paper": 3, "ppo": 4}
     jobs = [(algo, s, vars(args) | {"json": None})
             for algo in sorted(algos, key=order.__getitem__) for s in range(args.seeds)]
+    from experiments.bench_report import iqm_ci
+    from experiments.reproduce import map_tasks
+
     t0 = time.perf_counter()
-    results: list[dict[str, Any]] = []
-
-    def done(r: dict[str, Any]) -> None:
+    results = []
+    for r in map_tasks(run_job, jobs, args.workers):
         results.append(r)
-        errs = ", ".join(f"{b}: {e:.4f}" for b, e in sorted(r["errors"].items()))
-        print(f"  [{len(results)}/{len(jobs)}] {r['algo']} seed {r['seed']}: {errs} mm "
+        print(f"  [{len(results)}/{len(jobs)}] {r['algo']} seed {r['seed']} "
               f"({r['wall_s']:.0f} s; {time.perf_counter() - t0:.0f} s elapsed)", flush=True)
-        if args.json:
-            args.json.write_text(json.dumps({"partial": True, "results": results}, indent=1))
-
-    if args.workers == 1:
-        for j in jobs:
-            done(run_job(j))
-    else:
-        ctx = multiprocessing.get_context("spawn")  # never fork (torch / zenoh state)
-        with ctx.Pool(args.workers) as pool:
-            for r in pool.imap_unordered(run_job, jobs, chunksize=1):
-                done(r)
-    wall = time.perf_counter() - t0
-
-    names = {"drl": "drl (ours, DQN+LSTM)", "sac": "SB3 SAC (continuous)",
-             "td3": "SB3 TD3 (continuous)", "dqn": "SB3 DQN (discrete)"}
-    w = max(len(v) for v in names.values())
-    cols = [f"{b:>6d} steps" for b in args.budgets]
-    print(f"\nmean final error (mm) on held-out setpoints, {args.seeds} seed(s), "
-          f"{args.eval_episodes} eval episode(s) each, mean ± std across seeds")
-    print(f"{'algorithm'.ljust(w)}  " + "  ".join(c.rjust(17) for c in cols) + "   wall/run")
+    w = max(len(NAMES[a]) for a in algos)
+    print(f"\nZN-normalised score (ZN's error / the algorithm's, > 1 beats ZN) on "
+          f"{', '.join(args.conditions)}: IQM [95 % CI] over {args.seeds} seed(s) x conditions")
+    print(f"{'algorithm'.ljust(w)}  " + "  ".join(f"{b:>7d} steps".rjust(24) for b in args.budgets)
+          + "   wall/run")
     table: dict[str, Any] = {}
     for algo in algos:
-        rs = [r for r in results if r["algo"] == algo]
-        row = {b: [r["errors"].get(b) for r in rs] for b in args.budgets}
-        table[algo] = {"errors": {str(b): v for b, v in row.items()},
-                       "wall_s": [r["wall_s"] for r in rs]}
-        print(f"{names[algo].ljust(w)}  " + "  ".join(fmt(row[b]).rjust(17) for b in args.budgets)
-              + f"   {np.mean([r['wall_s'] for r in rs]):6.1f} s")
-    print(f"{'base gains (untuned)'.ljust(w)}  " + "  ".join(fmt(base).rjust(17) for _ in args.budgets))
-    print(f"total worker time {wall:.0f} s with {args.workers} worker(s)")
+        rs = sorted((r for r in results if r["algo"] == algo), key=lambda r: r["seed"])
+        cells = []
+        for b in args.budgets:
+            m = np.array([[zn[(c, r["seed"])] / max(r["errors"][b][c], 1e-12)
+                           for c in args.conditions] for r in rs])
+            point, lo, hi = iqm_ci(m)
+            table.setdefault(algo, {})[str(b)] = [point, lo, hi]
+            cells.append(f"{point:.3f} [{lo:.3f}, {hi:.3f}]")
+        print(f"{NAMES[algo].ljust(w)}  " + "  ".join(c.rjust(24) for c in cells)
+              + f"   {np.mean([r['wall_s'] for r in rs]):6.0f} s")
+    if "drl" in table and "sac" in table:
+        b = str(args.budgets[-1])
+        print(f"ratio ours/SAC (IQM score at {b} steps) {table['drl'][b][0] / max(table['sac'][b][0], 1e-12):.2f}")
     if args.json:
         args.json.write_text(json.dumps({"budgets": args.budgets, "seeds": args.seeds,
                                          "timing": {"raw_s": raw, "ours_s": ours},
-                                         "base": base, "table": table, "results": results},
-                                        indent=1))
+                                         "table": table, "results": results}, indent=1,
+                                        default=str))
     return 0
 
 

@@ -74,7 +74,7 @@ from tuner.features import (
     features_from_observation,
 )
 
-BASE_GAIN_CHOICES = ("random", "log-uniform", "paper")
+BASE_GAIN_CHOICES = ("random", "log-uniform", "paper", "mixed")
 
 
 def _positive(name: str, value: Any, *, unit: str = "", integer: bool = False,
@@ -287,6 +287,11 @@ class PidTuningEnv(gym.Env):
         if self.base_gains == "paper":
             return self.bounds.clip(BASE_GAINS)
         b = self.bounds
+        if self.base_gains == "mixed":  # half the episodes where an evaluation starts
+            if self.np_random.random() < 0.5:
+                return self.bounds.clip(BASE_GAINS)
+            lg = self.np_random.uniform(math.log(b.lo), math.log(b.hi), 3)
+            return self.rule.gains(lg)
         if self.base_gains == "log-uniform":
             lg = self.np_random.uniform(math.log(b.lo), math.log(b.hi), 3)
             return self.rule.gains(lg)

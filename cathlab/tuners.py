@@ -4,18 +4,29 @@ The tuners themselves live in :mod:`tuner`; this module gives each one what it n
 scenario (the plant for the relay test, the setpoints for the optimiser, the tuning bounds).
 
 ``cathlab tune`` writes ``tuned/<scenario>.<tuner>.json``; ``cathlab run --tuner zn|optimal``
-uses that file when it exists (and says so), otherwise it tunes first. A gains file:
+uses that file when it was tuned for the same content - the parts of the scenario the tuning
+depends on (:func:`tuning_key`: the plant, the controller, the network, and for ``optimal`` the
+setpoints too) - otherwise it tunes again, says why, and saves the new gains there. A gains
+file:
 
-    {"format": 1, "scenario": "paper", "tuner": "zn",
+    {"format": 1, "scenario": "paper", "tuner": "zn", "key": "3f0c...",
      "gains": {"axial": [kp, ki, kd], "rotation": [kp, ki, kd]}, "details": {...}}
+
+ZN is re-autotuned on the scenario's own loop (:func:`cathlab.autotune.autotune_zn`: through
+the network when the PID sits beside the master).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import math
+import sys
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from cathlab.scenario import Scenario, ScenarioError
 from slave import Gains
@@ -34,8 +45,34 @@ class TunedGains(FixedTuner):
         self.name = name
 
 
+log = logging.getLogger("cathlab.tuners")
+
+
 def default_gains_path(scenario: Scenario, tuner: str) -> Path:
     return TUNED_DIR / f"{scenario.name}.{tuner}.json"
+
+
+def tuning_key(scenario: Scenario, tuner: str) -> str:
+    """A digest of what ``tuner``'s result depends on (not the name, the description, the
+    tuner choice, the start gains or the training ranges; for ``zn`` not the setpoints either:
+    the relay runs its own).
+
+    Example:
+        >>> from cathlab.scenario import load_scenario_text
+        >>> a = load_scenario_text("")
+        >>> b = a.with_overrides(["setpoints.count=7"])
+        >>> tuning_key(a, "zn") == tuning_key(b, "zn"), tuning_key(a, "optimal") == tuning_key(b, "optimal")
+        (True, False)
+    """
+    data = scenario.to_data(resolved=True)
+    for k in ("name", "description", "train"):
+        data.pop(k, None)
+    data["tuner"].pop("name", None)
+    data["controller"].pop("axial", None)
+    if tuner == "zn":
+        for k in ("setpoints", "master", "duration_s"):
+            data.pop(k, None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def save_gains(path: Path, scenario: Scenario, tuner: str, gains: dict[str, Gains],
@@ -47,6 +84,7 @@ def save_gains(path: Path, scenario: Scenario, tuner: str, gains: dict[str, Gain
         "format": GAINS_FORMAT,
         "scenario": scenario.name,
         "tuner": tuner,
+        "key": tuning_key(scenario, tuner),
         "gains": {axis: list(g.as_tuple()) for axis, g in gains.items()},
         "details": details or {},
     }
@@ -87,13 +125,17 @@ def tune(scenario: Scenario, name: str, *, seed: int | None = None, maxiter: int
     initial = {"axial": ctl.axial, "rotation": ctl.rotation}
     seed = scenario.seed if seed is None else seed
     if name == "zn":
-        from tuner.zn import ZieglerNicholsTuner
+        from cathlab.autotune import autotune_zn
+        from tuner.zn import AutotuneError
 
-        t = ZieglerNicholsTuner(scenario.plant, ctl.dt, d_scale=ctl.d_scale)
-        gains = t.reset(initial, seed=seed)
-        r = t.autotune("axial")
-        return gains, {"ku_n_per_mm": r.ku, "pu_s": r.pu, "cycles": r.cycles_used,
-                       "relay_amplitude_n": r.relay_amplitude}
+        try:
+            r = autotune_zn(scenario, seed=seed)
+        except AutotuneError as exc:
+            raise ScenarioError(str(exc)) from None
+        return ({**initial, "axial": r.gains},
+                {"ku_n_per_mm": r.ku, "pu_s": r.pu, "cycles": r.cycles_used,
+                 "relay_amplitude_n": r.relay_amplitude,
+                 "topology": scenario.network.topology})
     if name == "optimal":
         from cathlab.objective import PidObjective
         from tuner.optimal import optimize_pid
@@ -139,8 +181,7 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
         tname, gains = load_gains(gains_file)
         return TunedGains(tname, _checked(gains, scenario, gains_file))
     if name == "fuzzy":
-        b = scenario.tuner.bounds
-        return make_tuner("fuzzy", bounds=(b.lo, b.hi))
+        return fuzzy_for(scenario)
     if name == "drl":
         from tuner.drl import PolicyError
         from tuner.drl.tuner import DrlTuner
@@ -161,9 +202,78 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
             raise ScenarioError(str(exc)) from None
     if name in ("zn", "optimal"):
         saved = default_gains_path(scenario, name)
+        why = f"no {saved} yet"
         if saved.is_file():
-            _, gains = load_gains(saved)
-            return TunedGains(name, _checked(gains, scenario, saved))
-        gains, _ = tune(scenario, name)
+            if _saved_key(saved) == tuning_key(scenario, name):
+                _, gains = load_gains(saved)
+                return TunedGains(name, _checked(gains, scenario, saved))
+            why = (f"{saved} was tuned for other content (plant, controller, network"
+                   f"{', setpoints' if name == 'optimal' else ''} or seed differ)")
+        print(f"cathlab: tuning {name} on {scenario.name}: {why}", file=sys.stderr)
+        gains, details = tune(scenario, name)
+        try:
+            save_gains(saved, scenario, name, gains, details)
+            print(f"cathlab: saved {saved}", file=sys.stderr)
+        except OSError as exc:  # a read-only folder: the tuned gains are still used
+            log.warning("could not save %s: %s", saved, exc)
         return TunedGains(name, gains)
     return make_tuner(name)
+
+
+#: The fuzzy tuner's period (s): ten state samples at the default 100 Hz, so de/dt is seen.
+FUZZY_PERIOD_S = 0.1
+
+
+def fuzzy_for(scenario: Scenario, base: Gains | None = None) -> Tuner:
+    """The 49-rule self-tuning fuzzy PID, set up for the scenario as the classic scheme is.
+
+    The gains are corrected around base gains ``K0``: by default the scenario's own
+    Ziegler-Nichols gains (re-autotuned on its loop, and cached like ``zn``'s), so the fuzzy
+    tuner starts where the classical method lands rather than pinned at the paper's base
+    gains. Inputs: ``e`` saturates (the universe's edge) at the largest setpoint magnitude of
+    the scenario's source, ``de/dt`` at that error vanishing in 0.1 s (the loop's rise time).
+    Outputs: up to +-50 % of each base gain at the universe's edge, clipped to the tuning
+    bounds. Every 0.1 s (ten state samples at the default rate, so ``de/dt`` is seen).
+
+    Example:
+        >>> from cathlab.scenario import load_scenario_text
+        >>> from slave import Gains
+        >>> t = fuzzy_for(load_scenario_text(""), base=Gains(1.0, 0.5, 0.2))
+        >>> t.period_s, [round(v, 3) for v in t.rule_base.scales]
+        (0.1, [0.5, 0.25, 0.1])
+    """
+    if base is None:
+        base = build_tuner("zn", scenario).reset(
+            {"axial": scenario.controller.axial, "rotation": scenario.controller.rotation})["axial"]
+    src = scenario.source()
+    e_scale = max(float(np.max(np.abs(src.axial_at(np.asarray(src.change_times))))) * 1e3, 1e-3)
+    b = scenario.tuner.bounds
+    k0 = b.clip(base)
+    return _BasedFuzzy(k0, make_tuner("fuzzy", bounds=(b.lo, b.hi), period_s=FUZZY_PERIOD_S,
+                                      e_scale_mm=e_scale, de_scale_mm_s=e_scale / 0.1,
+                                      scales=(0.5 * k0.kp, 0.5 * k0.ki, 0.5 * k0.kd)))
+
+
+class _BasedFuzzy(Tuner):
+    """A fuzzy tuner whose base gains are ``k0`` whatever the run starts from."""
+
+    name = "fuzzy"
+
+    def __init__(self, k0: Gains, inner: Tuner) -> None:
+        self.k0, self.inner = k0, inner
+        self.period_s = inner.period_s
+        self.rule_base = inner.rule_base
+
+    def reset(self, gains: dict[str, Gains], *, seed: int | None = None) -> dict[str, Gains]:
+        return self.inner.reset({**gains, "axial": self.k0}, seed=seed)
+
+    def update(self, obs):  # noqa: ANN001, ANN201 (the Tuner interface)
+        return self.inner.update(obs)
+
+
+def _saved_key(path: Path) -> str | None:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    return doc.get("key") if isinstance(doc, dict) else None

@@ -387,5 +387,8 @@ class Channel:
         return max(0.0, float(delay))
 
     def _in_outage(self, t: float) -> bool:
+        outages = self.impairments.outages
+        if not outages:
+            return False
         t -= self.time_origin  # outage windows count from the run's start on the receiver clock
-        return any(start <= t < end for start, end in self.impairments.outages)
+        return any(start <= t < end for start, end in outages)

@@ -38,6 +38,7 @@ from net.wire import (
 __all__ = ["Actuation", "Measurement"]
 
 _TRUTH = ("x_true", "xdot", "theta_true", "thetadot")
+_CHECKED = ("x", "theta", *_TRUTH, "sim_t", "t")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -65,6 +66,24 @@ class Measurement(_Message):
             _set(self, name, _float(f"Measurement.{name}", getattr(self, name), unit=unit))
         _set(self, "sim_t", _float("Measurement.sim_t", self.sim_t, lo=0.0, unit="s"))
         _set(self, "tip_x", _optional_float("Measurement.tip_x", self.tip_x))
+
+    @classmethod
+    def make(cls, **fields: Any) -> Measurement:
+        """A Measurement built without re-validation when every float is a finite Python float
+        (the device's case at 1 kHz), else by the validating constructor. Same result."""
+        g = fields.get
+        ok = (type(g("seq")) is int and g("seq") >= 0 and type(g("sender")) is str
+              and 0 < len(g("sender")) <= MAX_SENDER_LEN and (g("tip_x") is None or _finite(g("tip_x"))))
+        if ok:
+            for n in _CHECKED:
+                if not _finite(g(n)):
+                    ok = False
+                    break
+        if ok and fields["sim_t"] >= 0.0:
+            obj = object.__new__(cls)
+            obj.__dict__.update({"tip_x": None, **fields})
+            return obj
+        return cls(**fields)
 
     def _body(self) -> dict[str, Any]:
         body = {"x": self.x, "theta": self.theta, "sim_t": self.sim_t,
@@ -107,6 +126,18 @@ class Actuation(_Message):
         self._check_header()
         _set(self, "ux", _float("Actuation.ux", self.ux, unit="N"))
         _set(self, "utheta", _float("Actuation.utheta", self.utheta, unit="N·m"))
+
+    @classmethod
+    def make(cls, *, ux: Any, utheta: Any, seq: Any, sender: Any, t: Any) -> Actuation:
+        """An Actuation built without re-validation when the fields have their exact types
+        and are finite (the controller's case at 1 kHz), else by the validating constructor."""
+        if (_finite(ux) and _finite(utheta) and _finite(t) and type(seq) is int
+                and 0 <= seq <= MAX_UINT and type(sender) is str
+                and 0 < len(sender) <= MAX_SENDER_LEN):
+            obj = object.__new__(cls)
+            obj.__dict__.update(ux=ux, utheta=utheta, seq=seq, sender=sender, t=t)
+            return obj
+        return cls(ux=ux, utheta=utheta, seq=seq, sender=sender, t=t)
 
     def _body(self) -> dict[str, Any]:
         return {"ux": self.ux, "utheta": self.utheta}

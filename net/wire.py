@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -289,21 +290,26 @@ def _gains_map(where: str, wire: Mapping[Any, Any]) -> dict[Any, Any]:
 # -- decode memo -------------------------------------------------------------------------------
 #: Decoding is a pure function of immutable bytes, and the in-process bus hands the *same*
 #: bytes object to every subscriber (the lockstep runner's master, tuner and probe all read
-#: each State), so a few recent results are kept by object identity: what :meth:`encode`
-#: made (decoding a message's own encoding gives the message back: tested for every type) and
-#: what :func:`net.protocol.decode` decoded. An entry holds its payload, so the id cannot be
-#: reused while cached; messages are frozen dataclasses. Bytes from a transport are new
-#: objects and are always decoded.
-MEMO_SIZE = 64
+#: each State), so recent results are kept by object identity: what :meth:`encode` made
+#: (decoding a message's own encoding gives the message back: tested for every type) and what
+#: :func:`net.protocol.decode` decoded. An entry holds its payload, so the id cannot be reused
+#: while cached; messages are frozen dataclasses. Bytes from a transport are new objects and
+#: are always decoded. The oldest entry goes first; 2048 entries cover the messages a 1 kHz
+#: loop has in flight through half a second of channel delay.
+MEMO_SIZE = 2048
 _memo: dict[int, tuple[bytes, Any]] = {}
+_memo_order: deque[int] = deque()
 
 
 def remember(payload: bytes, message: Any) -> None:
     """Keep ``message`` as the decoding of ``payload`` (immutable ``bytes`` only)."""
     if type(payload) is bytes:
-        if len(_memo) >= MEMO_SIZE:
-            _memo.clear()
-        _memo[id(payload)] = (payload, message)
+        key = id(payload)
+        if key not in _memo:
+            if len(_memo_order) >= MEMO_SIZE:
+                _memo.pop(_memo_order.popleft(), None)  # the oldest
+            _memo_order.append(key)
+        _memo[key] = (payload, message)
 
 
 def recall(payload: Any) -> Any:

@@ -71,7 +71,7 @@ class DeviceNode:
         plant = self.plant
         x, th = plant.measure()
         self._seq += 1
-        self.bus.publish(self.keys.measurement, Measurement(
+        self.bus.publish(self.keys.measurement, Measurement.make(
             x=x, theta=th, x_true=plant.carriage_position(), xdot=plant.carriage_velocity(),
             theta_true=plant.rotation_angle(), thetadot=plant.rotation_velocity(),
             tip_x=plant.tip_position(), sim_t=plant.time, seq=self._seq, sender=self.sender,

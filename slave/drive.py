@@ -124,8 +124,8 @@ class RemoteDrive:
 
     def apply(self, ux: float, ut: float) -> None:
         self._seq += 1
-        self.bus.publish(self.keys.actuation, Actuation(ux=ux, utheta=ut, seq=self._seq,
-                                                        sender=self.sender, t=self.now).encode())
+        self.bus.publish(self.keys.actuation, Actuation.make(ux=ux, utheta=ut, seq=self._seq,
+                                                             sender=self.sender, t=self.now).encode())
 
     def step(self) -> None:
         """Nothing to advance here: the device node steps the physics."""

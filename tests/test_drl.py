@@ -472,7 +472,7 @@ def test_importing_tuner_does_not_import_torch():
 # -- the benchmark script --------------------------------------------------------------------------
 def test_sample_efficiency_bench_quick_runs_and_prints_its_table():
     out = subprocess.run([sys.executable, str(ROOT / "bench" / "sample_efficiency.py"), "--quick"],
-                         check=True, capture_output=True, text=True, cwd=ROOT, timeout=120).stdout
-    assert "ratio" in out and "mean final error (mm)" in out
-    for name in ("drl (ours", "SB3 SAC", "SB3 TD3", "SB3 DQN", "base gains"):
+                         check=True, capture_output=True, text=True, cwd=ROOT, timeout=600).stdout
+    assert "ratio ours/SAC" in out and "ZN-normalised score" in out
+    for name in ("drl (ours", "drl (the paper", "SB3 SAC", "SB3 PPO", "RecurrentPPO"):
         assert name in out

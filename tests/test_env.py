@@ -317,12 +317,24 @@ def test_from_scenario_reads_plant_bounds_period_and_setpoints():
 
 
 def test_steps_per_second():
+    """The env (the whole node stack per tick) against the bare control tick, measured in the
+    same test on CPU time (a ratio, not an absolute time: a loaded machine slows both)."""
+    from sim import PlantParams
+    from slave import ControllerConfig, SlaveCore
+
+    core = SlaveCore.build(PlantParams(), ControllerConfig())
+    t0 = time.process_time()
+    for _ in range(20_000):
+        core.tick()
+    bare = 20_000 / (time.process_time() - t0)
     env = PidTuningEnv(episode_steps=20)  # the default 1 s period: 1000 ticks a step
     env.reset(seed=0)
     a = np.zeros(3, np.float32)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for _ in range(20):
         env.step(a)
-    rate = 20 / (time.perf_counter() - t0)
-    print(f"\nPidTuningEnv: {rate:.0f} steps/s ({rate * env.ticks_per_step:.0f} ticks/s)")
-    assert rate > 20
+    rate = 20 / (time.process_time() - t0)
+    ratio = rate * env.ticks_per_step / bare
+    print(f"\nPidTuningEnv: {rate:.0f} steps/s ({rate * env.ticks_per_step:.0f} ticks/s, "
+          f"{ratio:.2f} of the bare control tick's {bare:.0f} ticks/s)")
+    assert ratio > 0.2

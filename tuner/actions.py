@@ -39,16 +39,27 @@ DISCRETE_ACTIONS: tuple[tuple[int, int], ...] = ((0, 0), (0, 1), (0, -1), (1, 1)
 #: The discrete action sets: the paper's (one gain by one step), and one that can also move a
 #: gain by three steps at once (1.25^3 ~ x2), so a plant far from the start is reached in a
 #: third of the turns while the fine step stays for the last approach.
+#: ``grid`` adds absolute gain sets (the paper's DQN picks gain *values*): action ``(SET, i)``
+#: commands ``GRID[i]`` (clipped into the bounds), from which the fine steps refine.
+SET = 3
+GRID_KP_KD = (0.2, 0.8, 3.0, 10.0)
+GRID_KI = (0.05, 0.3, 1.5)
+GRID: tuple[tuple[float, float, float], ...] = tuple(
+    (kp, ki, kd) for kp in GRID_KP_KD for ki in GRID_KI for kd in GRID_KP_KD)
 ACTION_SETS: dict[str, tuple[tuple[int, int], ...]] = {
     "paper": DISCRETE_ACTIONS,
     "coarse": (*DISCRETE_ACTIONS, (0, 3), (0, -3), (1, 3), (1, -3), (2, 3), (2, -3)),
+    "grid": (*DISCRETE_ACTIONS, *((SET, i) for i in range(len(GRID)))),
 }
 
 
 def action_names(actions: tuple[tuple[int, int], ...]) -> tuple[str, ...]:
-    """One name per action: ``keep``, ``kp+``, ``kd---`` (one sign per step)."""
-    return tuple("keep" if d == 0 else f"{('kp', 'ki', 'kd')[j]}{('+' if d > 0 else '-') * abs(d)}"
-                 for j, d in actions)
+    """One name per action: ``keep``, ``kp+``, ``kd---`` (one sign per step), ``set(1,0.3,3)``."""
+    def name(j: int, d: int) -> str:
+        if j == SET:
+            return "set({:g},{:g},{:g})".format(*GRID[d])
+        return "keep" if d == 0 else f"{('kp', 'ki', 'kd')[j]}{('+' if d > 0 else '-') * abs(d)}"
+    return tuple(name(j, d) for j, d in actions)
 
 
 #: One name per discrete action of the paper's set, in the env's order.
@@ -99,6 +110,8 @@ class GainRule:
         """Allowed actions (bool, one per action): growth towards a reached bound is stopped."""
         out = np.ones(self.n_actions, dtype=bool)
         for a, (j, d) in enumerate(self.table):
+            if j == SET:
+                continue
             if d > 0 and log_gains[j] >= self.log_hi - _ON_BOUND:
                 out[a] = False
             elif d < 0 and log_gains[j] <= self.log_lo + _ON_BOUND:
@@ -112,7 +125,9 @@ class GainRule:
             raise ValueError(f"action = {action!r}: expected an integer in [0, {self.n_actions - 1}]")
         lg = np.array(log_gains, dtype=np.float64)
         j, d = self.table[a]
-        if d:
+        if j == SET:
+            lg = np.log(np.array(GRID[d], dtype=np.float64))
+        elif d:
             lg[j] += d * self.log_step
         np.clip(lg, self.log_lo, self.log_hi, out=lg)
         return lg

@@ -164,6 +164,115 @@ def _validate(plant_params: PlantParams, *, control_dt: float, axis: str, setpoi
     return d
 
 
+class Relay:
+    """The relay law and its limit-cycle detector, one sample at a time (controller units).
+
+    :meth:`step` takes the measured position ``y`` (mm or degrees), returns the relay's output
+    (``+-d``) for it and, once ``cycles`` consecutive full cycles agree within ``rel_tol``,
+    sets :attr:`result`. The same object runs :func:`relay_autotune`'s bare-plant experiment
+    and the relay in the slave's loop on the node stack (:mod:`cathlab.autotune`: through the
+    network when the loop crosses it). :meth:`failure` says why no result came.
+
+    Example:
+        >>> r = Relay(d=1.0, setpoint=0.0, dt=0.1, skip_cycles=0, cycles=2, rel_tol=0.01)
+        >>> for k in range(60):               # a clean square wave of period 2 s, amplitude 1
+        ...     _ = r.step(1.0 if (k // 10) % 2 == 0 else -1.0)
+        >>> round(r.result.pu, 3), round(r.result.amplitude, 3)
+        (2.0, 1.0)
+    """
+
+    def __init__(self, *, d: float, setpoint: float, dt: float, hysteresis: float = 0.0,
+                 skip_cycles: int = 2, cycles: int = 4, rel_tol: float = 0.01,
+                 d_scale: float = D_SCALE, axis: str = "axial") -> None:
+        self.d, self.setpoint, self.dt, self.h = d, setpoint, dt, hysteresis
+        self.skip_cycles, self.cycles, self.rel_tol = skip_cycles, cycles, rel_tol
+        self.d_scale, self.axis = d_scale, axis
+        self.u = 0.0
+        self.k = 0
+        self.result: AutotuneResult | None = None
+        self._switches: list[float] = []  # interpolated switch times; a cycle spans two
+        self._extremes: list[tuple[float, float]] = []  # (min, max) between switches
+        self._lo, self._hi = math.inf, -math.inf
+        self.y_min, self.y_max = math.inf, -math.inf
+        self.periods: list[float] = []
+        self.amps: list[float] = []
+        self._e_prev: float | None = None
+
+    def step(self, y: float) -> float:
+        """The relay's output for measurement ``y`` (and the cycle bookkeeping)."""
+        k, u, h, d = self.k, self.u, self.h, self.d
+        e = self.setpoint - y
+        self.y_min, self.y_max = min(self.y_min, y), max(self.y_max, y)
+        self._lo, self._hi = min(self._lo, y), max(self._hi, y)
+        new_u = u
+        if u == 0.0:
+            new_u = d if e >= 0.0 else -d
+        elif u > 0.0 and e < -h:
+            new_u = -d
+        elif u < 0.0 and e > h:
+            new_u = d
+        if new_u != u and u != 0.0:
+            # The crossing of the threshold happened between the previous sample and this one.
+            thr = -h if u > 0.0 else h
+            frac = 1.0
+            e_prev = self._e_prev
+            if e_prev is not None and e != e_prev:
+                frac = min(1.0, max(0.0, (thr - e_prev) / (e - e_prev)))
+            self._switches.append((k - 1 + frac) * self.dt)
+            self._extremes.append((self._lo, self._hi))
+            self._lo = self._hi = y
+            if len(self._switches) >= 3 and self.result is None:
+                self._cycle(k)
+        self.u = new_u
+        self._e_prev = e
+        self.k = k + 1
+        return new_u
+
+    def _cycle(self, k: int) -> None:
+        sw, ex = self._switches, self._extremes
+        self.periods.append(sw[-1] - sw[-3])
+        self.amps.append((max(ex[-1][1], ex[-2][1]) - min(ex[-1][0], ex[-2][0])) / 2.0)
+        c = self.cycles
+        if len(self.periods[self.skip_cycles:]) < c:
+            return
+        p_last, a_last = self.periods[-c:], self.amps[-c:]
+        tol = 1 + self.rel_tol
+        if max(p_last) <= tol * min(p_last) and min(a_last) > 0.0 and max(a_last) <= tol * min(a_last):
+            pu, a = math.fsum(p_last) / c, math.fsum(a_last) / c
+            ku = 4.0 * self.d / (math.pi * a)
+            self.result = AutotuneResult(
+                axis=self.axis, ku=ku, pu=pu, amplitude=a, relay_amplitude=self.d,
+                hysteresis=self.h, gains=zn_gains(ku, pu, d_scale=self.d_scale),
+                periods=tuple(p_last), amplitudes=tuple(a_last), cycles_seen=len(self.periods),
+                sim_time_s=(k + 1) * self.dt)
+
+    def failure(self, tried: str) -> AutotuneError:
+        """Why no stable limit cycle came after the run described by ``tried``."""
+        unit, h, c = _UNIT[self.axis], self.h, self.cycles
+        if not self._switches:
+            sign = "+" if self.u > 0.0 else "-"  # the relay's one and only direction
+            threshold = self.setpoint + h if sign == "+" else self.setpoint - h
+            return AutotuneError(
+                f"relay autotune failed: {tried}: the relay never switched - the position "
+                f"stayed in [{self.y_min:.4g}, {self.y_max:.4g}] {unit} and never crossed the "
+                f"switching threshold {threshold:g} {unit} (setpoint {sign} hysteresis); raise "
+                f"relay_fraction/relay_amplitude or the force limit, or lower the hysteresis")
+        need = self.skip_cycles + c
+        if len(self.periods) < need:
+            return AutotuneError(
+                f"relay autotune failed: {tried}: only {len(self.periods)} full cycle(s) "
+                f"({len(self._switches)} switches), {need} needed (skip_cycles="
+                f"{self.skip_cycles} + cycles={c}); raise max_time_s")
+        p_last, a_last = self.periods[-c:], self.amps[-c:]
+        p_spread = max(p_last) / min(p_last) - 1.0
+        a_spread = max(a_last) / min(a_last) - 1.0 if min(a_last) > 0 else math.inf
+        return AutotuneError(
+            f"relay autotune failed: {tried}: no stable limit cycle - the last {c} cycles' "
+            f"periods differ by {p_spread:.1%} and amplitudes by {a_spread:.1%} (tolerance "
+            f"{self.rel_tol:.1%}); raise max_time_s or rel_tol, or add hysteresis if noise makes "
+            f"the relay chatter")
+
+
 def relay_autotune(
     plant_params: PlantParams,
     *,
@@ -215,87 +324,26 @@ def relay_autotune(
                   hysteresis=hysteresis, sensor=sensor, delay_ticks=delay_ticks,
                   skip_cycles=skip_cycles, cycles=cycles, rel_tol=rel_tol,
                   max_time_s=max_time_s, d_scale=d_scale, seed=seed)
-    fu = _FORCE_UNIT[axis]
     plant = Plant(plant_params, control_dt=control_dt, seed=seed)
-
     scale = _SCALE[axis]
-    unit = _UNIT[axis]
-    n_max = int(math.ceil(max_time_s / control_dt))
-    need = skip_cycles + cycles
-    measure = plant.measure
     if sensor == "true":
         read = plant.carriage_position if axis == "axial" else plant.rotation_angle
         def sample() -> float:
             return read() * scale
     else:
         idx = 0 if axis == "axial" else 1
+        measure = plant.measure
         def sample() -> float:
             return measure()[idx] * scale
-    apply = plant.apply
-    step = plant.step
-    axial = axis == "axial"
-
-    # Switch times (interpolated) alternate direction; a full cycle spans two switches.
-    switches: list[float] = []
-    extremes: list[tuple[float, float]] = []  # (min y, max y) between consecutive switches
-    lo_y, hi_y = math.inf, -math.inf
-    y_min_seen = math.inf
-    y_max_seen = -math.inf
-    periods: list[float] = []
-    amps: list[float] = []
-    e_prev = None
-    u = 0.0
+    relay = Relay(d=d, setpoint=setpoint, dt=control_dt, hysteresis=hysteresis,
+                  skip_cycles=skip_cycles, cycles=cycles, rel_tol=rel_tol, d_scale=d_scale,
+                  axis=axis)
+    apply, step, axial = plant.apply, plant.step, axis == "axial"
     pending = 0.0
-    for k in range(n_max):
-        y = sample()
-        e = setpoint - y
-        if y < y_min_seen:
-            y_min_seen = y
-        if y > y_max_seen:
-            y_max_seen = y
-        if y < lo_y:
-            lo_y = y
-        if y > hi_y:
-            hi_y = y
-        new_u = u
-        if u == 0.0:
-            new_u = d if e >= 0.0 else -d
-        elif u > 0.0 and e < -hysteresis:
-            new_u = -d
-        elif u < 0.0 and e > hysteresis:
-            new_u = d
-        if new_u != u and u != 0.0:
-            # The crossing of the threshold happened between the previous sample and this one.
-            thr = -hysteresis if u > 0.0 else hysteresis
-            frac = 1.0
-            if e_prev is not None and e != e_prev:
-                frac = min(1.0, max(0.0, (thr - e_prev) / (e - e_prev)))
-            switches.append((k - 1 + frac) * control_dt)
-            extremes.append((lo_y, hi_y))
-            lo_y = hi_y = y
-            if len(switches) >= 3:
-                periods.append(switches[-1] - switches[-3])
-                lo = min(extremes[-1][0], extremes[-2][0])
-                hi = max(extremes[-1][1], extremes[-2][1])
-                amps.append((hi - lo) / 2.0)
-                usable = periods[skip_cycles:]
-                if len(usable) >= cycles:
-                    p_last = periods[-cycles:]
-                    a_last = amps[-cycles:]
-                    if (max(p_last) <= (1 + rel_tol) * min(p_last)
-                            and min(a_last) > 0.0
-                            and max(a_last) <= (1 + rel_tol) * min(a_last)):
-                        pu = math.fsum(p_last) / cycles
-                        a = math.fsum(a_last) / cycles
-                        ku = 4.0 * d / (math.pi * a)
-                        return AutotuneResult(
-                            axis=axis, ku=ku, pu=pu, amplitude=a, relay_amplitude=d,
-                            hysteresis=hysteresis, gains=zn_gains(ku, pu, d_scale=d_scale),
-                            periods=tuple(p_last), amplitudes=tuple(a_last),
-                            cycles_seen=len(periods), sim_time_s=(k + 1) * control_dt,
-                        )
-        u = new_u
-        e_prev = e
+    for _ in range(int(math.ceil(max_time_s / control_dt))):
+        u = relay.step(sample())
+        if relay.result is not None:
+            return relay.result
         if delay_ticks:
             out, pending = pending, u
         else:
@@ -305,34 +353,9 @@ def relay_autotune(
         else:
             apply(0.0, out)
         step()
-
-    tried = (f"relay +-{d:.4g} {fu} around {setpoint:g} {unit} on the {axis} axis "
-             f"(hysteresis {hysteresis:g} {unit}, {sensor} position) for {max_time_s:g} s")
-    if len(switches) == 0:
-        sign = "+" if u > 0.0 else "-"  # the relay's one and only direction
-        threshold = setpoint + hysteresis if sign == "+" else setpoint - hysteresis
-        raise AutotuneError(
-            f"relay autotune failed: {tried}: the relay never switched - the position stayed in "
-            f"[{y_min_seen:.4g}, {y_max_seen:.4g}] {unit} and never crossed the switching "
-            f"threshold {threshold:g} {unit} (setpoint {sign} hysteresis); raise "
-            f"relay_fraction/relay_amplitude or the force limit, or lower the hysteresis"
-        )
-    if len(periods) < need:
-        raise AutotuneError(
-            f"relay autotune failed: {tried}: only {len(periods)} full cycle(s) "
-            f"({len(switches)} switches), {need} needed (skip_cycles={skip_cycles} + "
-            f"cycles={cycles}); raise max_time_s"
-        )
-    p_last = periods[-cycles:]
-    a_last = amps[-cycles:]
-    p_spread = max(p_last) / min(p_last) - 1.0
-    a_spread = max(a_last) / min(a_last) - 1.0 if min(a_last) > 0 else math.inf
-    raise AutotuneError(
-        f"relay autotune failed: {tried}: no stable limit cycle - the last {cycles} cycles' "
-        f"periods differ by {p_spread:.1%} and amplitudes by {a_spread:.1%} (tolerance "
-        f"{rel_tol:.1%}); raise max_time_s or rel_tol, or add hysteresis if noise makes the "
-        f"relay chatter"
-    )
+    raise relay.failure(
+        f"relay +-{d:.4g} {_FORCE_UNIT[axis]} around {setpoint:g} {_UNIT[axis]} on the {axis} "
+        f"axis (hysteresis {hysteresis:g} {_UNIT[axis]}, {sensor} position) for {max_time_s:g} s")
 
 
 class ZieglerNicholsTuner(Tuner):

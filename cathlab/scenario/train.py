@@ -50,7 +50,7 @@ import numpy as np
 from sim.params import VARIANTS
 
 TOPOLOGIES = ("slave", "master")
-BASE_GAINS = ("log-uniform", "uniform", "paper")
+BASE_GAINS = ("log-uniform", "uniform", "paper", "mixed")
 
 #: key -> (absolute lower limit, upper limit, unit, log-scale draw)
 _RANGES: dict[str, tuple[float, float, str, bool]] = {

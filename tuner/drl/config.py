@@ -28,7 +28,7 @@ from tuner.features import FEATURE_SETS, REWARD_KINDS
 #: Losses the learner can minimise on the TD error.
 LOSSES = ("huber", "mse")
 #: Start-gain choices of the tuning env (``cathlab.env.BASE_GAIN_CHOICES``).
-BASE_GAINS = ("random", "log-uniform", "paper")
+BASE_GAINS = ("random", "log-uniform", "paper", "mixed")
 
 
 def _int(name: str, v: Any, lo: int, hi: int | None = None) -> None:
@@ -52,7 +52,8 @@ class DrlConfig:
         gain_bounds: ``(kmin, kmax)`` of every gain (paper: [1e-2, 1.0]).
         base_gains: start gains of each training episode: ``"random"`` (paper: uniform within
             the bounds), ``"log-uniform"`` (uniform in log scale: small gains as likely as large
-            ones) or ``"paper"`` ((1.2, 1.0, 0.01) clipped into the bounds).
+            ones), ``"paper"`` ((1.2, 1.0, 0.01) clipped into the bounds) or ``"mixed"`` (half
+            the episodes each).
         zero_first: tuning turns per episode with setpoint 0 (paper: 10).
         gamma: discount (paper: 0.85).
         batch_size: minibatch (paper: 32).
@@ -208,3 +209,23 @@ class DrlConfig:
         if unknown:
             raise ValueError(f"DrlConfig: unknown keys {unknown}; expected some of {sorted(known)}")
         return cls(**data)
+
+
+#: Named starting points for :class:`DrlConfig` (``cathlab train --agent NAME``).
+#:
+#: * ``paper``: the paper's agent as read in :mod:`tuner.drl` (one-step DQN, 7 actions, the
+#:   11 window features, Eq. 8-9 reward, uniform random start gains).
+#: * ``adaptive``: the same DQN family with what a tuner that must adapt to the plant and the
+#:   link needs (each piece switchable on its own, measured in bench/ablation.py): the plant-
+#:   and link-identifying features, absolute gain sets as well as the fine steps (the paper's
+#:   DQN picks gain values), a log-error reward, 3-step returns, Double-DQN targets, a
+#:   dueling head, start gains half the paper's and half log-uniform, and an exploration
+#:   schedule and replay sized for a 20 000-step budget.
+PRESETS: dict[str, DrlConfig] = {
+    "paper": DrlConfig(),
+    "adaptive": DrlConfig(
+        features="adaptive", actions="grid", reward="log", n_step=3, double_dqn=True,
+        dueling=True, base_gains="mixed", epsilon_decay_steps=5000,
+        replay_capacity=20_000, learning_starts=500, target_sync_every=500,
+    ),
+}

@@ -1,0 +1,88 @@
+"""Ziegler-Nichols re-autotuned on a scenario's own loop: the relay experiment on the node stack.
+
+:func:`autotune_zn` swaps the slave's axial PID for a relay (:class:`tuner.zn.Relay`) and runs
+the scenario's stack on the lockstep runner until the limit cycle is stable: the relay sees
+what the PID would see, where the PID would sit. With the PID on the slave that is
+:func:`tuner.zn.relay_autotune`'s experiment on the plant (the same numbers); with the PID
+beside the master the measurements and the relay's output cross the network, so the ultimate
+gain and period are those of the loop *through the link* - which is what the ZN gains must
+stabilise.
+
+Example:
+    >>> from cathlab.scenario import load_scenario_text
+    >>> r = autotune_zn(load_scenario_text(""))
+    >>> round(r.ku, 2), round(r.pu, 3)
+    (2.34, 0.647)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+from cathlab.lockstep import Lockstep
+from cathlab.scenario import Scenario
+from cathlab.stack import build_stack
+from slave import Gains, Pid
+from tuner import FixedTuner
+from tuner.zn import _FORCE_UNIT, AutotuneError, AutotuneResult, Relay
+
+_MM = 1000.0
+
+
+class RelayController:
+    """The axial PID's stand-in during a relay experiment: the relay's output for each
+    measurement (the setpoint is the relay's own)."""
+
+    def __init__(self, relay: Relay, pid: Pid) -> None:
+        self.relay = relay
+        self.dt, self.bounds, self.gains = pid.dt, pid.bounds, pid.gains
+        self.gain_changes = 0
+        self.output = 0.0
+        self.rejected_inputs = 0
+
+    def update(self, setpoint: float, measurement: float) -> float:
+        self.output = self.relay.step(measurement * _MM)
+        return self.output
+
+    def set_gains(self, gains: Gains) -> None:
+        """Gains do nothing to a relay."""
+
+    def reset(self) -> None:
+        """Nothing to clear: the relay keeps its cycle record."""
+
+
+def autotune_zn(scenario: Scenario, *, seed: int | None = None, setpoint_mm: float = 0.1,
+                relay_fraction: float = 0.15, max_time_s: float = 60.0, skip_cycles: int = 2,
+                cycles: int = 4, rel_tol: float = 0.01) -> AutotuneResult:
+    """Ku, Pu and the ZN gains of ``scenario``'s axial loop, by a relay in the PID's place.
+
+    Raises :class:`tuner.zn.AutotuneError` when no stable limit cycle comes within
+    ``max_time_s`` (e.g. a relay too weak to cross the setpoint)."""
+    seed = scenario.seed if seed is None else seed
+    ctl = scenario.controller
+    d = relay_fraction * scenario.plant.axial.force_limit
+    run = scenario.edit(duration_s=max_time_s,
+                        setpoints={"kind": "constant", "value_mm": setpoint_mm,
+                                   "duration_s": max_time_s},
+                        safety=replace(scenario.safety, velocity_limit_m_s=100.0))
+    relay = Relay(d=d, setpoint=setpoint_mm, dt=ctl.dt, skip_cycles=skip_cycles, cycles=cycles,
+                  rel_tol=rel_tol, d_scale=ctl.d_scale)
+    stack = build_stack(run, tuner=FixedTuner(), seed=seed)
+    core = stack.slave.core
+    core.pid_axial = RelayController(relay, core.pid_axial)  # type: ignore[assignment]
+    runner = Lockstep(stack.nodes, stack.dt)
+    chunk = max(1, int(round(0.1 / stack.dt)))
+    for _ in range(int(math.ceil(max_time_s / stack.dt / chunk))):
+        runner.run(chunk)
+        if relay.result is not None:
+            stack.bus.close()
+            return relay.result
+    stack.bus.close()
+    where = ("through the network (the PID beside the master)"
+             if scenario.network.topology == "master" else "on the slave")
+    raise relay.failure(f"relay +-{d:.4g} {_FORCE_UNIT['axial']} around {setpoint_mm:g} mm "
+                        f"{where} for {max_time_s:g} s")
+
+
+__all__ = ["AutotuneError", "RelayController", "autotune_zn"]

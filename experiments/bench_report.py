@@ -1,0 +1,244 @@
+"""The benchmark's table, profiles and verdicts, computed from its ``results.csv`` alone.
+
+Statistics are seed-level, as RL practice asks (Agarwal et al. 2021, the ``rliable`` library):
+
+* per condition and method: the interquartile mean (IQM) of the runs' scored final errors,
+  with a stratified-bootstrap 95 % CI; for a learned method the runs are its training seeds x
+  evaluation seeds, each training seed one policy;
+* normalised scores per run: ``ZN's error / the run's`` and ``the oracle's error / the run's``
+  on the same condition and evaluation seed (> 1: better than ZN; 1: as good as the best
+  fixed PID); per family, the IQM of the normalised scores over its conditions (runs x tasks)
+  with stratified-bootstrap CIs;
+* verdicts per family, from the training-seed level: a learned method meets the goal on a
+  family when its IQM error is <= ZN's and <= 1.5 x the oracle's on every condition of it,
+  and is stable (max error < 2 mm) in every run;
+* performance profiles of the oracle-normalised score (fraction of runs above tau).
+
+Example:
+    >>> rows = [{"condition": "nominal", "family": "nominal", "method": m, "train_seed": "0",
+    ...          "eval_seed": "1", "final_error_mm": str(e), "max_error_mm": "0.1",
+    ...          "unstable": "0", "kp": "1", "ki": "1", "kd": "1"}
+    ...         for m, e in (("zn", 0.01), ("oracle", 0.002), ("drl", 0.003))]
+    >>> v = verdicts(rows)
+    >>> v["drl"]["nominal"]["meets"]
+    True
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.conditions import FAMILIES, FAMILY_OF
+
+#: The goal of issue 14: IQM <= ZN's and <= this many times the oracle's.
+ORACLE_FACTOR = 1.5
+BOOTSTRAP_REPS = 2000
+
+
+def _f(row: dict[str, Any], k: str) -> float:
+    return float(row[k])
+
+
+def iqm(x: np.ndarray) -> float:
+    """Interquartile mean (the mean of the middle 50 %, rliable's definition).
+
+    Example:
+        >>> iqm(np.array([1.0, 2.0, 3.0, 100.0]))
+        2.5
+    """
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(np.asarray(x, dtype=float)))
+
+
+def iqm_ci(runs_by_task: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
+    """IQM and its stratified-bootstrap 95 % CI of a ``(runs, tasks)`` score matrix."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    m = np.asarray(runs_by_task, dtype=float)
+    if m.ndim == 1:
+        m = m[:, None]
+    if m.shape[0] < 2:
+        v = iqm(m.ravel())
+        return v, v, v
+    point, ci = rly.get_interval_estimates(
+        {"x": m}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS,
+        random_state=np.random.RandomState(seed))
+    return float(point["x"][0]), float(ci["x"][0][0]), float(ci["x"][1][0])
+
+
+def _by(rows: list[dict[str, Any]]) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    out: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        out[r["condition"]][r["method"]].append(r)
+    return out
+
+
+def _baseline(cells: dict[str, list], method: str) -> dict[str, float]:
+    """eval seed -> the baseline method's error on this condition."""
+    return {r["eval_seed"]: _f(r, "final_error_mm") for r in cells.get(method, [])}
+
+
+def normalised(rows: list[dict[str, Any]], against: str) -> dict[str, dict[str, np.ndarray]]:
+    """method -> condition -> per-training-seed mean of ``against``'s error / the run's."""
+    out: dict[str, dict[str, np.ndarray]] = defaultdict(dict)
+    for cond, cells in _by(rows).items():
+        base = _baseline(cells, against)
+        for method, runs in cells.items():
+            per_seed: dict[str, list[float]] = defaultdict(list)
+            for r in runs:
+                b, e = base.get(r["eval_seed"]), _f(r, "final_error_mm")
+                if b is not None and e > 0:
+                    per_seed[r["train_seed"]].append(b / e)
+            if per_seed:
+                out[method][cond] = np.array([np.mean(v) for _, v in sorted(per_seed.items())])
+    return out
+
+
+def verdicts(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]:
+    """Per learned (or any) method and family: whether the goal is met, with the figures."""
+    by = _by(rows)
+    out: dict[str, dict[str, dict[str, Any]]] = defaultdict(dict)
+    methods = sorted({r["method"] for r in rows} - {"zn", "oracle"})
+    for method in methods:
+        for fam, conds in FAMILIES.items():
+            checks = []
+            for c in conds:
+                cells = by.get(c)
+                if not cells or method not in cells:
+                    continue
+                e = np.array([_f(r, "final_error_mm") for r in cells[method]])
+                zn = np.array([_f(r, "final_error_mm") for r in cells.get("zn", [])])
+                orc = np.array([_f(r, "final_error_mm") for r in cells.get("oracle", [])])
+                stable = not any(r["unstable"] in ("1", "True", True) for r in cells[method])
+                m_iqm = iqm(e)
+                checks.append({
+                    "condition": c, "iqm_mm": m_iqm,
+                    "zn_mm": iqm(zn) if zn.size else math.nan,
+                    "oracle_mm": iqm(orc) if orc.size else math.nan, "stable": stable,
+                    "seeds": len({r["train_seed"] for r in cells[method]}),
+                })
+            if not checks:
+                continue
+            meets = all(ch["stable"] and ch["iqm_mm"] <= ch["zn_mm"]
+                        and ch["iqm_mm"] <= ORACLE_FACTOR * ch["oracle_mm"] for ch in checks)
+            out[method][fam] = {"meets": meets, "conditions": checks}
+    return out
+
+
+def _fmt(x: float) -> str:
+    if not math.isfinite(x):
+        return "-"
+    return f"{x:.2e}" if abs(x) < 1e-3 else f"{x:.4f}"
+
+
+def table_md(rows: list[dict[str, Any]]) -> str:
+    """The benchmark's markdown table (see the module docstring)."""
+    by = _by(rows)
+    methods = sorted({r["method"] for r in rows},
+                     key=lambda m: (["fixed", "fuzzy", "zn", "oracle"] + [m]).index(m))
+    lines = ["# Benchmark", "",
+             "Scored final error (mm) per condition: IQM [95 % stratified-bootstrap CI] over "
+             "runs (training seeds x evaluation seeds); `!` marks a condition where some run was "
+             "unstable (max error > 2 mm).", "",
+             "| family | condition | " + " | ".join(methods) + " |",
+             "|---|---|" + "---|" * len(methods)]
+    for fam, conds in FAMILIES.items():
+        for c in conds:
+            if c not in by:
+                continue
+            cells = []
+            for m in methods:
+                runs = by[c].get(m, [])
+                if not runs:
+                    cells.append("")
+                    continue
+                e = np.array([_f(r, "final_error_mm") for r in runs])
+                point, lo, hi = iqm_ci(e)
+                bad = "!" if any(r["unstable"] in ("1", "True", True) for r in runs) else ""
+                cells.append(f"{_fmt(point)} [{_fmt(lo)}, {_fmt(hi)}]{bad}")
+            lines.append(f"| {fam} | {c} | " + " | ".join(cells) + " |")
+    lines += ["", "Normalised scores per family: IQM [95 % CI] of ZN's error / the method's "
+              "(> 1 beats ZN) and of the oracle's error / the method's (1: the best fixed "
+              "PID), over the family's conditions x training seeds.", "",
+              "| method | family | vs ZN | vs oracle |", "|---|---|---|---|"]
+    vz, vo = normalised(rows, "zn"), normalised(rows, "oracle")
+    for m in methods:
+        for fam, conds in FAMILIES.items():
+            cols = []
+            for norm in (vz, vo):
+                mats = [norm.get(m, {}).get(c) for c in conds]
+                mats = [x for x in mats if x is not None]
+                if not mats:
+                    cols.append("")
+                    continue
+                n = min(len(x) for x in mats)
+                point, lo, hi = iqm_ci(np.stack([x[:n] for x in mats], axis=1))
+                cols.append(f"{point:.3f} [{lo:.3f}, {hi:.3f}]")
+            if any(cols):
+                lines.append(f"| {m} | {fam} | {cols[0]} | {cols[1]} |")
+    v = verdicts(rows)
+    lines += ["", f"Verdicts: IQM <= ZN and <= {ORACLE_FACTOR:g} x oracle on every condition of "
+              "the family, every run stable.", "", "| method | family | verdict | worst |",
+              "|---|---|---|---|"]
+    for m, fams in v.items():
+        if m in ("fixed",):
+            continue
+        for fam, d in fams.items():
+            worst = max(d["conditions"], key=lambda ch: ch["iqm_mm"] / max(
+                min(ch["zn_mm"], ORACLE_FACTOR * ch["oracle_mm"]), 1e-12))
+            ratio = worst["iqm_mm"] / max(min(worst["zn_mm"], ORACLE_FACTOR * worst["oracle_mm"]),
+                                          1e-12)
+            lines.append(f"| {m} | {fam} | {'met' if d['meets'] else 'missed'} | "
+                         f"{worst['condition']}: {ratio:.2f} x the goal"
+                         f"{'' if worst['stable'] else ', unstable run(s)'} |")
+    return "\n".join(lines) + "\n"
+
+
+def profiles_png(rows: list[dict[str, Any]], path: Path) -> Path:
+    """Performance profiles of the oracle-normalised score (runs x conditions)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rliable import library as rly
+
+    vo = normalised(rows, "oracle")
+    conds = [c for c in FAMILY_OF if all(c in vo.get(m, {}) for m in vo)]
+    score = {}
+    for m, per in vo.items():
+        if m == "oracle" or not conds:
+            continue
+        n = min(len(per[c]) for c in conds)
+        score[m] = np.stack([per[c][:n] for c in conds], axis=1)
+    taus = np.linspace(0.0, 1.5, 61)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
+    if score:
+        dist, cis = rly.create_performance_profile(score, taus)
+        for m in score:
+            ax.plot(taus, dist[m], label=m)
+            ax.fill_between(taus, cis[m][0], cis[m][1], alpha=0.15)
+    ax.set(xlabel="tau: oracle's error / the method's (1 = the best fixed PID)",
+           ylabel="fraction of runs with score > tau", title="Performance profiles (all conditions)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_outputs(rows: list[dict[str, Any]], out: Path) -> Path:
+    """``table.md`` and ``profiles.png`` into ``out``; returns the table's path."""
+    from tuner.files import atomic_write
+
+    path = Path(out) / "table.md"
+    with atomic_write(path) as fh:
+        fh.write(table_md(rows))
+    profiles_png(rows, Path(out) / "profiles.png")
+    return path

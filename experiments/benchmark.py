@@ -1,0 +1,289 @@
+"""The adaptive DRL-PID benchmark: every tuner on every condition of a suite, judged as RL
+practice asks (issue 14).
+
+For each condition of the suite (:mod:`experiments.conditions`) and each method, evaluation
+runs of ``setpoints`` setpoints (the paper's protocol: N(0.1, 0.05) mm held 1 s, the first ten
+at 0) with held-out evaluation seeds, each scored by the mean final error of its windows after
+the first ``warmup`` (the ten zero turns and ten more: the time an adaptive tuner gets; every
+method is scored on the same windows).
+
+Methods, all in the same gain bounds (the base scenario's tuner bounds):
+
+* ``fixed``: the base scenario's gains (the paper's base gains);
+* ``zn``: Ziegler-Nichols re-autotuned on each condition (a relay in the PID's place on the
+  stack: through the network where the loop crosses it);
+* ``fuzzy``: the 49-rule self-tuning fuzzy PID around each condition's ZN gains, its inputs
+  scaled to the setpoint range (:func:`cathlab.tuners.fuzzy_for`);
+* ``oracle``: the best fixed PID per condition, by differential evolution on a held-out seed,
+  from a population that holds ZN's gains;
+* learned methods: one policy file per training seed (``drl``: ours; ``drl-paper``: the
+  paper's agent), evaluated as deployed (the live tuner in the tuner node).
+
+``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
+``OUT``: ``results.csv`` (one row per run; resumable), ``table.md`` (per condition: IQM and its
+stratified-bootstrap 95 % CI per method, ratios to ZN and to the oracle; per family, the
+normalised scores), ``profiles.png`` (performance profiles), ``meta.json``.
+
+Example:
+    >>> SUITES["small"].conditions
+    ('nominal', 'mass_x2', 'loop_50')
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.conditions import FAMILY_OF, condition
+from experiments.store import CsvStore
+
+#: Unstable: the loop's error left 2 mm somewhere in the run.
+UNSTABLE_MM = 2.0
+ORACLE_SEED = 1000
+FIXED_METHODS = ("fixed", "zn", "fuzzy", "oracle")
+RESULT_FIELDS = ("condition", "family", "method", "train_seed", "eval_seed", "final_error_mm",
+                 "max_error_mm", "unstable", "kp", "ki", "kd")
+TUNED_FIELDS = ("condition", "method", "key", "kp", "ki", "kd")
+
+
+@dataclass(frozen=True)
+class Suite:
+    """Which conditions, how long the runs, how many evaluation seeds, the oracle's budget."""
+
+    conditions: tuple[str, ...]
+    setpoints: int = 60
+    warmup: int = 20
+    eval_seeds: tuple[int, ...] = (10_001, 10_002, 10_003)
+    oracle_maxiter: int = 8
+    oracle_popsize: int = 6
+    #: shorter runs on the flexible catheter (its flexcomp is ~100x slower)
+    flexible_setpoints: int = 30
+
+
+SUITES: dict[str, Suite] = {
+    "small": Suite(("nominal", "mass_x2", "loop_50"), setpoints=24, warmup=14,
+                   eval_seeds=(10_001,), oracle_maxiter=2, oracle_popsize=3),
+    "full": Suite(tuple(FAMILY_OF)),
+}
+
+
+@dataclass(frozen=True)
+class Task:
+    """One evaluation run (picklable: it crosses into pool or Ray workers)."""
+
+    base: dict            # the base scenario's TOML data
+    base_dir: str | None
+    condition: str
+    method: str
+    train_seed: int
+    eval_seed: int
+    setpoints: int
+    warmup: int
+    gains: tuple[float, float, float] | None = None
+    policy: str | None = None
+
+    @property
+    def key(self) -> tuple[str, str, str, str]:
+        return (self.condition, self.method, str(self.train_seed), str(self.eval_seed))
+
+
+def _scenario(data: dict, base_dir: str | None, cond: str, setpoints: int) -> Any:
+    from cathlab.scenario import load_scenario_data
+
+    s = condition(load_scenario_data(data, base_dir=Path(base_dir) if base_dir else None), cond)
+    sp = {**s.setpoints, "count": setpoints}
+    return s.edit(setpoints=sp, duration_s=None)
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """Run one evaluation and return its results row."""
+    import logging
+
+    from cathlab.lockstep import run_lockstep
+    from cathlab.tuners import TunedGains, fuzzy_for
+    from slave import Gains
+
+    logging.getLogger("cathlab").setLevel(logging.ERROR)  # rejected gains etc. are counted
+    s = _scenario(task.base, task.base_dir, task.condition, task.setpoints)
+    if task.method == "fuzzy":  # around this condition's ZN gains (the classic scheme)
+        zn = task.gains or s.controller.axial
+        tuner = fuzzy_for(s, base=Gains(*zn) if isinstance(zn, tuple) else zn)
+    elif task.policy is not None:
+        import torch
+
+        from tuner.drl import DrlTuner
+
+        torch.set_num_threads(1)
+        tuner = DrlTuner(task.policy)
+    else:
+        g = Gains(*task.gains) if task.gains is not None else s.controller.axial
+        tuner = TunedGains(task.method, {"axial": g, "rotation": s.controller.rotation})
+    r = run_lockstep(s, tuner=tuner, seed=task.eval_seed, trace=False)
+    fe = r.metrics.final_errors_mm()[task.warmup:]
+    final = r.summary()["final_gains"]["axial"] if r.gains_log else dict(
+        zip(("kp", "ki", "kd"), s.controller.axial.as_tuple(), strict=True))
+    return {"condition": task.condition, "family": FAMILY_OF[task.condition],
+            "method": task.method, "train_seed": task.train_seed, "eval_seed": task.eval_seed,
+            "final_error_mm": float(np.mean(fe)) if fe.size else math.nan,
+            "max_error_mm": float(r.metrics.max_error_mm),
+            "unstable": bool(r.metrics.max_error_mm > UNSTABLE_MM),
+            "kp": final["kp"], "ki": final["ki"], "kd": final["kd"]}
+
+
+def tune_task(job: tuple[dict, str | None, str, str, int, Suite]) -> dict[str, Any]:
+    """ZN or the oracle for one condition (a worker's job)."""
+    from cathlab.autotune import autotune_zn
+    from cathlab.objective import PidObjective
+    from cathlab.tuners import tuning_key
+    from tuner.optimal import optimize_pid
+
+    data, base_dir, cond, method, setpoints, suite = job
+    s = _scenario(data, base_dir, cond, setpoints)
+    zn = autotune_zn(s, seed=ORACLE_SEED).gains
+    if method == "zn":
+        g = zn
+    else:  # the search starts from a population holding ZN's gains (clipped into the bounds)
+        obj = PidObjective.from_scenario(s, seed=ORACLE_SEED)
+        g = optimize_pid(obj, bounds=s.tuner.bounds, maxiter=suite.oracle_maxiter,
+                         popsize=suite.oracle_popsize, seed=ORACLE_SEED,
+                         x0=s.tuner.bounds.clip(zn)).gains
+    g = s.controller.gain_bounds.clip(g)
+    return {"condition": cond, "method": method, "key": tuning_key(s, method),
+            "kp": g.kp, "ki": g.ki, "kd": g.kd}
+
+
+def map_jobs(fn: Callable[[Any], dict], jobs: Sequence[Any], workers: int,
+             ray: str | None = None) -> Iterator[dict]:
+    """``fn`` over ``jobs``: here, in a pool of spawned processes, or on a Ray cluster."""
+    if ray is not None:
+        from experiments.sweep import require_ray
+
+        r = require_ray()
+        r.init(address=None if ray == "local" else ray, ignore_reinit_error=True)
+        remote = r.remote(fn)
+        pending = [remote.remote(j) for j in jobs]
+        while pending:
+            done, pending = r.wait(pending, num_returns=1)
+            yield r.get(done[0])
+        return
+    from experiments.reproduce import map_tasks
+
+    yield from map_tasks(fn, jobs, workers)
+
+
+@dataclass
+class Benchmark:
+    """One benchmark run into ``out`` (see the module docstring)."""
+
+    base: Any                                  # the base Scenario
+    out: Path
+    suite: Suite
+    policies: dict[str, list[tuple[int, str]]] = field(default_factory=dict)
+    methods: tuple[str, ...] = FIXED_METHODS
+    jobs: int = 2
+    ray: str | None = None
+    say: Callable[[str], None] = print
+
+    def _setpoints(self, cond: str) -> int:
+        return self.suite.flexible_setpoints if cond == "flexible" else self.suite.setpoints
+
+    def tuned(self) -> dict[tuple[str, str], tuple[float, float, float]]:
+        """ZN and oracle gains per condition (tuned now where the cache has none for the same
+        content)."""
+        from cathlab.tuners import tuning_key
+
+        data = self.base.to_data(resolved=True)
+        bd = str(self.base.base_dir) if self.base.base_dir else None
+        store = CsvStore(self.out / "tuned.csv", TUNED_FIELDS, key=("condition", "method"))
+        want = [(c, m) for c in self.suite.conditions for m in ("zn", "oracle")
+                if m in self.methods or (m == "zn" and "fuzzy" in self.methods)]
+        todo = []
+        for c, m in want:
+            key = tuning_key(_scenario(data, bd, c, self._setpoints(c)), m)
+            row = store.done.get((c, m))
+            if row is None or row["key"] != key:
+                todo.append((data, bd, c, m, self._setpoints(c), self.suite))
+        if todo:
+            self.say(f"tuning zn/oracle on {len(todo)} condition(s) ...")
+        for row in map_jobs(tune_task, todo, self.jobs, self.ray):
+            store.append(row)
+            self.say(f"  {row['condition']:10s} {row['method']:7s} "
+                     f"({row['kp']:.4g}, {row['ki']:.4g}, {row['kd']:.4g})")
+        store.finish()
+        return {(r["condition"], r["method"]): (float(r["kp"]), float(r["ki"]), float(r["kd"]))
+                for r in store.read()}
+
+    def tasks(self, tuned: dict) -> list[Task]:
+        data = self.base.to_data(resolved=True)
+        bd = str(self.base.base_dir) if self.base.base_dir else None
+        out: list[Task] = []
+        for c in self.suite.conditions:
+            common = dict(base=data, base_dir=bd, condition=c, setpoints=self._setpoints(c),
+                          warmup=self.suite.warmup)
+            for es in self.suite.eval_seeds:
+                for m in self.methods:
+                    g = tuned.get((c, "zn" if m == "fuzzy" else m))
+                    out.append(Task(method=m, train_seed=0, eval_seed=es, gains=g, **common))
+                for m, files in self.policies.items():
+                    for ts, path in files:
+                        out.append(Task(method=m, train_seed=ts, eval_seed=es, policy=path,
+                                        **common))
+        return out
+
+    def run(self) -> Path:
+        """Tune, evaluate (skipping runs already in results.csv), then write the table."""
+        self.out.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        tuned = self.tuned()
+        store = CsvStore(self.out / "results.csv", RESULT_FIELDS,
+                         key=("condition", "method", "train_seed", "eval_seed"))
+        tasks = [t for t in self.tasks(tuned) if t.key not in store.done]
+        self.say(f"benchmark: {len(tasks)} run(s) to do, {len(store.done)} already in "
+                 f"{self.out / 'results.csv'}")
+        for i, row in enumerate(map_jobs(run_task, tasks, self.jobs, self.ray), 1):
+            store.append(row)
+            if i % 20 == 0 or i == len(tasks):
+                self.say(f"  {i}/{len(tasks)} runs ({time.perf_counter() - t0:.0f} s)")
+        store.finish()
+        rows = store.read()
+        from experiments.bench_report import write_outputs
+
+        table = write_outputs(rows, self.out)
+        meta = {"suite": asdict(self.suite), "base": self.base.name,
+                "policies": self.policies, "methods": list(self.methods),
+                "wall_s": time.perf_counter() - t0}
+        from experiments.reproduce import versions, write_json_atomic
+
+        write_json_atomic(self.out / "meta.json", {**meta, "versions": versions()})
+        return table
+
+
+def find_policies(folder: Path, prefix: str) -> list[tuple[int, str]]:
+    """``(training seed, path)`` of ``folder/<prefix>-s<seed>.pt`` files, by seed."""
+    out = []
+    for p in sorted(Path(folder).glob(f"{prefix}-s*.pt")):
+        try:
+            out.append((int(p.stem.rsplit("-s", 1)[1]), str(p)))
+        except ValueError:
+            continue
+    return sorted(out)
+
+
+def benchmark(base: Any, out: Path, *, suite: str | Suite = "full", jobs: int = 2,
+              ray: str | None = None, policies: dict[str, list[tuple[int, str]]] | None = None,
+              methods: Sequence[str] = FIXED_METHODS,
+              say: Callable[[str], None] = print) -> Path:
+    """Run the benchmark of ``base`` into ``out``; returns the path of ``table.md``."""
+    s = SUITES[suite] if isinstance(suite, str) else suite
+    return Benchmark(base=base, out=Path(out), suite=s, policies=dict(policies or {}),
+                     methods=tuple(methods), jobs=jobs, ray=ray, say=say).run()
+
+
+__all__ = ["SUITES", "Benchmark", "Suite", "Task", "benchmark", "find_policies", "run_task",
+           "tune_task"]
