@@ -76,14 +76,17 @@ def test_tune_optimal_shows_the_generations_with_an_eta_on_a_terminal_only(tmp_p
 
 
 def test_run_tuner_optimal_searches_with_a_bar_and_json_stays_quiet(tmp_path):
-    """No saved gains in this folder: the optimal tuner searches before the run."""
-    status, shown = on_terminal("run", "paper", "--tuner", "optimal", *SHORT, cwd=tmp_path)
+    """No saved gains in these folders: the optimal tuner searches before the run."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    status, shown = on_terminal("run", "paper", "--tuner", "optimal", *SHORT, cwd=tmp_path / "a")
     assert status == 0, shown
     assert _bar(shown, "tuning paper (optimal)") and re.search(r" \d+/15 ", shown), shown
-    status, shown = on_terminal("run", "paper", "--tuner", "optimal", *SHORT, "--json", cwd=tmp_path)
+    status, shown = on_terminal("run", "paper", "--tuner", "optimal", *SHORT, "--json",
+                                cwd=tmp_path / "b")
     assert status == 0, shown
     assert "gen/s" not in shown and "\r" not in shown.replace("\r\n", "\n"), shown
-    assert json.loads(shown)["tuner"] == "optimal"
+    assert json.loads(shown.splitlines()[-1])["tuner"] == "optimal"
 
 
 def test_sweep_and_reproduce_show_bars_on_a_terminal_and_not_otherwise(tmp_path):

@@ -90,7 +90,7 @@ def search_bar(enabled: bool, desc: str) -> Iterator[Callable[[int, int, float],
         return
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=None, desc=desc, unit="gen", leave=False)
+    bar = tqdm(total=None, desc=desc, unit="gen")
 
     def progress(generation: int, maxiter: int, best: float) -> None:
         if bar.total != maxiter:

@@ -50,7 +50,7 @@ import numpy as np
 from sim.params import VARIANTS
 
 TOPOLOGIES = ("slave", "master")
-BASE_GAINS = ("log-uniform", "uniform", "paper")
+BASE_GAINS = ("log-uniform", "uniform", "paper", "mixed")
 
 
 def _range(default: tuple[float, float], lo: float, hi: float, unit: str, why: str, *,

@@ -22,10 +22,13 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from tuner.actions import ACTION_SETS
+from tuner.features import FEATURE_SETS, REWARD_KINDS
+
 #: Losses the learner can minimise on the TD error.
 LOSSES = ("huber", "mse")
 #: Start-gain choices of the tuning env (``cathlab.env.BASE_GAIN_CHOICES``).
-BASE_GAINS = ("random", "log-uniform", "paper")
+BASE_GAINS = ("random", "log-uniform", "paper", "mixed")
 
 
 def _int(name: str, v: Any, lo: int, hi: int | None = None) -> None:
@@ -49,7 +52,8 @@ class DrlConfig:
         gain_bounds: ``(kmin, kmax)`` of every gain (paper: [1e-2, 1.0]).
         base_gains: start gains of each training episode: ``"random"`` (paper: uniform within
             the bounds), ``"log-uniform"`` (uniform in log scale: small gains as likely as large
-            ones) or ``"paper"`` ((1.2, 1.0, 0.01) clipped into the bounds).
+            ones), ``"paper"`` ((1.2, 1.0, 0.01) clipped into the bounds) or ``"mixed"`` (half
+            the episodes each).
         zero_first: tuning turns per episode with setpoint 0 (paper: 10).
         gamma: discount (paper: 0.85).
         batch_size: minibatch (paper: 32).
@@ -69,6 +73,14 @@ class DrlConfig:
         max_grad_norm: gradient-norm clip (0 disables).
         double_dqn: Double-DQN targets (off: the paper's Eq. 6 is the plain DQN target).
         torch_threads: CPU threads while training (1: deterministic and polite).
+        features: the observation layout (``"paper"``: Eq. 8's window features and the gains;
+            ``"adaptive"``: also settling, oscillation, the link's latency and loss).
+        actions: the discrete action set (``"paper"``: one gain by one factor; ``"coarse"``:
+            also by three factors at once).
+        reward: ``"paper"`` (Eq. 8-9) or ``"log"`` (plus a log-error term below epsilon).
+        n_step: returns over n env steps in the TD target (1: the paper's one-step target).
+        dueling: a dueling head (separate value and advantage streams over the third dense
+            layer; off: the paper's four dense layers).
 
     Example:
         >>> DrlConfig(window=8).window
@@ -98,6 +110,11 @@ class DrlConfig:
     max_grad_norm: float = 10.0
     double_dqn: bool = False
     torch_threads: int = 1
+    features: str = "paper"
+    actions: str = "paper"
+    reward: str = "paper"
+    n_step: int = 1
+    dueling: bool = False
 
     def __post_init__(self) -> None:
         # JSON round trips give lists: store tuples so equality and hashing hold
@@ -143,9 +160,16 @@ class DrlConfig:
         if self.loss not in LOSSES:
             raise ValueError(f"DrlConfig.loss = {self.loss!r}: expected one of {', '.join(LOSSES)}")
         _num("max_grad_norm", self.max_grad_norm, "a norm >= 0 (0 disables)", self.max_grad_norm >= 0)
-        if not isinstance(self.double_dqn, bool):
-            raise ValueError(f"DrlConfig.double_dqn = {self.double_dqn!r}: expected a bool")
+        for name in ("double_dqn", "dueling"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected a bool")
         _int("torch_threads", self.torch_threads, 1, 256)
+        for name, allowed in (("features", FEATURE_SETS), ("actions", ACTION_SETS),
+                              ("reward", REWARD_KINDS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected one of "
+                                 f"{', '.join(allowed)}")
+        _int("n_step", self.n_step, 1, 100)
 
     def epsilon(self, step: int) -> float:
         """Exploration probability after ``step`` env steps (linear, then flat at the end).
@@ -159,6 +183,14 @@ class DrlConfig:
         if frac >= 1.0:
             return self.epsilon_end
         return self.epsilon_start + frac * (self.epsilon_end - self.epsilon_start)
+
+    @property
+    def n_features(self) -> int:
+        return len(FEATURE_SETS[self.features])
+
+    @property
+    def n_actions(self) -> int:
+        return len(ACTION_SETS[self.actions])
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-able dict (tuples become lists)."""
@@ -177,3 +209,23 @@ class DrlConfig:
         if unknown:
             raise ValueError(f"DrlConfig: unknown keys {unknown}; expected some of {sorted(known)}")
         return cls(**data)
+
+
+#: Named starting points for :class:`DrlConfig` (``cathlab train --agent NAME``).
+#:
+#: * ``paper``: the paper's agent as read in :mod:`tuner.drl` (one-step DQN, 7 actions, the
+#:   11 window features, Eq. 8-9 reward, uniform random start gains).
+#: * ``adaptive``: the same DQN family with what a tuner that must adapt to the plant and the
+#:   link needs (each piece switchable on its own, measured in bench/ablation.py): the plant-
+#:   and link-identifying features, absolute gain sets as well as the fine steps (the paper's
+#:   DQN picks gain values), a log-error reward, 3-step returns, Double-DQN targets, a
+#:   dueling head, start gains half the paper's and half log-uniform, and an exploration
+#:   schedule and replay sized for a 20 000-step budget.
+PRESETS: dict[str, DrlConfig] = {
+    "paper": DrlConfig(),
+    "adaptive": DrlConfig(
+        features="adaptive", actions="grid", reward="log", n_step=3, double_dqn=True,
+        dueling=True, base_gains="mixed", epsilon_decay_steps=5000,
+        replay_capacity=20_000, learning_starts=500, target_sync_every=500,
+    ),
+}
