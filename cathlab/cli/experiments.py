@@ -11,9 +11,9 @@ Options an experiment's function has a default for are left out of the call unle
 (``argparse.SUPPRESS``), so that default is the only one; the ``(default X)`` of each help text
 is checked against the function's signature by the tests.
 
-Adding an experiment: a function ``add_X(parser)`` declaring its flags, a function
-``run_X(module, options) -> int`` making the call and printing what it wrote, and a row in
-:data:`EXPERIMENTS`.
+Adding an experiment (``benchmark``, say): a function ``add_X(parser)`` declaring its flags, a
+function ``run_X(module, options) -> int`` making the call and printing what it wrote, and a row
+in :data:`EXPERIMENTS`; the bad-input table and the defaults check cover it from then on.
 """
 
 from __future__ import annotations
@@ -174,6 +174,8 @@ class Experiment:
     """One experiment command: ``experiments.<module>``, its flags and its call."""
 
     module: str
+    #: The typed function ``run`` calls (its defaults are the options' defaults).
+    function: str
     help: str
     add_args: Callable[[argparse.ArgumentParser], None]
     run: Callable[[ModuleType, dict[str, Any]], int]
@@ -183,22 +185,24 @@ class Experiment:
 
 EXPERIMENTS: dict[str, Experiment] = {
     "reproduce": Experiment(
-        "reproduce", "the paper's table: 100 setpoints x 10 trials for drl, zn, fuzzy, fixed, optimal",
+        "reproduce", "reproduce",
+        "the paper's table: 100 setpoints x 10 trials for drl, zn, fuzzy, fixed, optimal",
         add_reproduce, run_reproduce, progress=True),
     "sweep": Experiment(
-        "sweep", "delay x jitter x loss x method x seed grid, both topologies, resumable",
+        "sweep", "sweep", "delay x jitter x loss x method x seed grid, both topologies, resumable",
         add_sweep, run_sweep, progress=True),
     "report": Experiment(
-        "report", "a markdown report of reproduce and sweep results with verdicts per claim",
+        "report", "report", "a markdown report of reproduce and sweep results with verdicts per claim",
         add_report, run_report),
     "robustness": Experiment(
-        "robustness", "the same tuners on perturbed plants (mass, damping, friction, backlash, "
+        "robustness", "robustness", "the same tuners on perturbed plants (mass, damping, friction, backlash, "
         "flexible)", add_robustness, run_robustness),
     "figures": Experiment(
-        "figures", "the README's lockstep figure, made from real runs (docs/img/lockstep_paper.png)",
+        "figures", "lockstep_paper",
+        "the README's lockstep figure, made from real runs (docs/img/lockstep_paper.png)",
         add_figures, run_figures),
     "recording-plot": Experiment(
-        "recording_plot", "a picture of a Rerun recording: the viewer's screenshot, or a "
+        "recording_plot", "picture", "a picture of a Rerun recording: the viewer's screenshot, or a "
         "matplotlib fallback (docs/img/rerun_demo.png)", add_recording_plot, run_recording_plot),
 }
 
