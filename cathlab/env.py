@@ -24,6 +24,8 @@ The MDP (our reading of Omisore et al.; docs/ENV.md gives every choice and why):
 * **Reward**: :class:`tuner.features.RewardParams` (Eq. 8-9; ``reward="log"`` adds a log-error
   term) of the operator's error over the period, measured by the stack's probe (undelayed: the
   designer's signal, not a message).
+* **Shield** (``shield=True``): :mod:`tuner.shield` backs the gains off between decisions
+  when the loop diverges; the next action steps from the backed-off gains.
 * **Termination**: ``|error| > error_limit_mm`` or a non-finite error ends the episode with
   ``unstable_reward`` (default ``-5 * episode_steps``).
 * **Domain randomisation**: with a ``[train]`` table (:mod:`cathlab.scenario.train`) each
@@ -73,6 +75,7 @@ from tuner.features import (
     RewardParams,
     features_from_observation,
 )
+from tuner.shield import Shield, ShieldConfig
 
 BASE_GAIN_CHOICES = ("random", "log-uniform", "paper", "mixed")
 
@@ -94,9 +97,18 @@ class AgentSlot(Tuner):
 
     name = "agent"
 
-    def __init__(self, period_s: float) -> None:
+    def __init__(self, period_s: float, shield: Shield | None = None,
+                 on_shield: Any = None) -> None:
         self.period_s = period_s
         self.pending: Gains | None = None
+        #: The env's stability shield (``shield=True``), run by the tuner node as it runs a
+        #: deployed tuner's; ``on_shield(gains)`` tells the env where a trip left the gains.
+        self.shield = shield
+        self._on_shield = on_shield
+
+    def shielded(self, gains: Gains) -> None:
+        if self._on_shield is not None:
+            self._on_shield(gains)
 
     def reset(self, gains: dict[str, Gains], *, seed: int | None = None) -> dict[str, Gains]:
         return {**gains, "axial": self.pending or gains["axial"]}
@@ -157,6 +169,7 @@ class PidTuningEnv(gym.Env):
         features: str = "paper",
         actions: str = "paper",
         reward: str = "paper",
+        shield: bool = False,
         render_mode: str | None = None,
     ) -> None:
         if render_mode is not None:
@@ -268,7 +281,9 @@ class PidTuningEnv(gym.Env):
         self._runner: Lockstep | None = None
         self._trace_on = bool(trace)
         self._trace: Trace | None = None
-        self._slot = AgentSlot(self.period_s)
+        self.shield = bool(shield)
+        self._slot = AgentSlot(self.period_s, Shield(ShieldConfig(), self.bounds) if shield
+                               else None, self._shielded)
         self._step = 0
         self._lg = np.zeros(3)  # ln gains the agent last commanded
         self._obs = np.zeros(len(FEATURE_SETS[features]), np.float32)
@@ -306,6 +321,9 @@ class PidTuningEnv(gym.Env):
         else:
             self._lg = self.rule.apply_continuous(self._lg, action)
         return self.rule.gains(self._lg)
+
+    def _shielded(self, gains: Gains) -> None:
+        self._lg = self.rule.start(gains)  # the next action steps from where the trip left it
 
     # -- gymnasium API -----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None,
@@ -373,6 +391,7 @@ class PidTuningEnv(gym.Env):
             "setpoint_mm": stack.source.value(t0)[0] * 1e3,
             "errors_mm": err,
             "unstable": unstable,
+            "shield_trips": self._slot.shield.trips if self._slot.shield is not None else 0,
         }
         return self._obs.copy(), float(reward), unstable, truncated, info
 

@@ -211,6 +211,7 @@ def result_of(stack: Stack, rec: Trace, tuner: Tuner, *, duration: float) -> Run
         "setpoints_sent": stack.master.sent,
         "gains_sent": stack.tuner.published,
         "states_measured": probe.n,
+        "shield_trips": stack.tuner.shield.trips if stack.tuner.shield is not None else 0,
     }
     return RunResult(scenario=stack.scenario, tuner=getattr(tuner, "name", type(tuner).__name__),
                      seed=stack.seed, t=rec.t, setpoint=rec.setpoint, carriage=rec.carriage,

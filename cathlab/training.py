@@ -30,7 +30,7 @@ from tuner.drl.policy import Policy, jsonable
 
 #: Env arguments the DRL config decides (an env argument given too must agree).
 _MANAGED = ("discrete", "episode_steps", "bounds", "base_gains", "zero_first", "features",
-            "actions", "reward")
+            "actions", "reward", "shield")
 
 
 def make_env(config: DrlConfig, env_kwargs: Mapping[str, Any] | None = None, *,
@@ -54,6 +54,7 @@ def make_env(config: DrlConfig, env_kwargs: Mapping[str, Any] | None = None, *,
         "features": config.features,
         "actions": config.actions,
         "reward": config.reward,
+        "shield": config.shield,
     }
     for key in _MANAGED:
         if key in kw and kw[key] != want[key] and not (key == "base_gains" and base_gains is not None):
@@ -111,6 +112,23 @@ def train(config: DrlConfig | None = None, env_kwargs: Mapping[str, Any] | None 
     return agent, metrics
 
 
+def fine_tune_agent(policy: Policy, config: DrlConfig, *, seed: int) -> DqnAgent:
+    """An agent that continues ``policy`` (episodic policy transfer): its weights, a fresh
+    optimiser and replay, exploration at the config's final rate and learning from the first
+    minibatch on. ``config`` (from :func:`from_scenario` with the policy's config) must act as
+    the policy does; a different architecture or action set raises ``ValueError``."""
+    diff = {k: (getattr(policy.config, k), getattr(config, k))
+            for k in ("features", "actions", "window", "lstm_hidden", "dense_units", "dueling",
+                      "gain_bounds")
+            if getattr(policy.config, k) != getattr(config, k)}
+    if diff:
+        raise ValueError(f"the scenario changes what the policy acts on (policy, scenario): {diff}")
+    agent = policy.to_agent(seed=seed)
+    agent.config = replace(agent.config, learning_starts=agent.config.batch_size,
+                           episodes=config.episodes, steps=config.steps)
+    return agent
+
+
 def evaluate(policy: Policy | DqnAgent | None, env_kwargs: Mapping[str, Any] | None = None, *,
              seed: int, episodes: int = 3, steps: int | None = None,
              base_gains: str | Gains = "paper", config: DrlConfig | None = None
@@ -125,4 +143,4 @@ def evaluate(policy: Policy | DqnAgent | None, env_kwargs: Mapping[str, Any] | N
         env.close()
 
 
-__all__ = ["evaluate", "from_scenario", "make_env", "train"]
+__all__ = ["evaluate", "fine_tune_agent", "from_scenario", "make_env", "train"]

@@ -88,7 +88,7 @@ def run_job(job: TransferJob) -> dict[str, Any]:
     import torch
 
     from cathlab.scenario import load_scenario_data
-    from cathlab.training import from_scenario, train
+    from cathlab.training import fine_tune_agent, from_scenario, train
     from tuner.drl import Policy, load_policy
 
     torch.set_num_threads(1)
@@ -110,9 +110,8 @@ def run_job(job: TransferJob) -> dict[str, Any]:
                  for i in range(job.budget)]
     else:
         agent = None
-        if job.mode == "transfer":  # learning starts once a minibatch is stored
-            agent = trained.to_agent(seed=job.train_seed)
-            agent.config = replace(agent.config, learning_starts=agent.config.batch_size)
+        if job.mode == "transfer":  # what cathlab train --init does
+            agent = fine_tune_agent(trained, cfg, seed=job.train_seed)
         cfg1 = replace(cfg, episodes=1)
         for ep in range(job.budget):
             agent, _ = train(cfg1, kw, seed=job.train_seed + 1000 * (ep + 1), progress=False,

@@ -276,19 +276,27 @@ def fast_converged(errors_mm: np.ndarray, *, epsilon_mm: float, fraction: float 
 
 #: Reward kinds: the paper's Eq. 8-9, and Eq. 8-9 plus a log-error term (``"log"``).
 REWARD_KINDS = ("paper", "log")
-#: The log term's floor (mm): errors below it pay no more (a tenth of an encoder count).
-LOG_FLOOR_MM = 1e-4
+#: The log term's floors: a window's start error below STEP_FLOOR_MM (mm) counts as that much,
+#: and a relative RMS error below REL_FLOOR pays no more.
+STEP_FLOOR_MM = 0.01
+REL_FLOOR = 1e-3
+#: The relative RMS error the log term scores 0 at: a window whose RMS error is a tenth of the
+#: error it started from (a step response settling in about 20 ms of a 1 s window).
+REL_REF = 0.1
 
 
 @dataclass(frozen=True)
 class RewardParams:
     """Parameters of the Eq. 8-9 reward (mm); validated at construction.
 
-    ``kind="log"`` adds ``log10(epsilon / max(e, LOG_FLOOR_MM))`` clipped to [-3, 3]: Eq. 9
-    pays the same for every error inside ``epsilon``, so it cannot tell a good tuning from the
-    best one; the log term keeps paying for each halving of the error below it (and charges
-    for each doubling above), which an adaptive tuner needs on plants whose best fixed PID
-    reaches a tenth of ``epsilon``.
+    ``kind="log"`` adds ``2 log10(REL_REF / max(rel, REL_FLOOR))`` clipped to [-3, 3], with
+    ``rel`` the window's RMS error over the error it started from (at least
+    ``STEP_FLOOR_MM``), i.e. over the setpoint step the window opened with. Eq. 9 pays the same
+    for every final error inside ``epsilon``, so it cannot tell a good tuning from the best
+    one, and it never sees what happened before the window's last sample (a gain set that
+    blows up and recovers within a window scores like a good one). The log term pays for each
+    halving of the window's RMS error and charges for each doubling; relative to the step, so
+    that a large setpoint step (random, not the agent's doing) does not read as a bad tuning.
     """
 
     epsilon_mm: float = 0.005
@@ -329,6 +337,9 @@ class RewardParams:
         k = reward_kernel(e, epsilon_mm=self.epsilon_mm, fast_conv=fc)
         r = k + self.gaussian(e)
         if self.kind == "log":
-            r += (min(3.0, max(-3.0, math.log10(self.epsilon_mm / max(e, LOG_FLOOR_MM))))
-                  if math.isfinite(e) else -3.0)
+            a = np.asarray(errors_mm, dtype=np.float64)
+            rms = math.sqrt(float(np.dot(a, a)) / a.size) if a.size else math.inf
+            rel = rms / max(abs(float(a[0])), STEP_FLOOR_MM) if a.size else math.inf
+            r += (min(3.0, max(-3.0, 2.0 * math.log10(REL_REF / max(rel, REL_FLOOR))))
+                  if math.isfinite(rel) else -3.0)
         return r, k, fc

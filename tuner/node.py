@@ -91,6 +91,11 @@ class TunerNode:
         self.telemetry = telemetry if telemetry is not None and telemetry.enabled else None
         self.time_origin = time_origin
         self._reward = RewardParams()
+        #: The tuner's stability shield (:mod:`tuner.shield`), if it has one: checked on every
+        #: state received, between decisions.
+        self.shield = getattr(tuner, "shield", None)
+        self._fresh: list[State] = []
+        self._shield_t = -math.inf
 
     def publish(self, now: float) -> None:
         ga = self.gains["axial"]
@@ -134,6 +139,8 @@ class TunerNode:
         # a delayed state is released on the step nearest its arrival, as the slave does
         for st in self._decode(self._inbox.drain(now, 0.5 * self.period)):
             self.last_state = st
+            if self.shield is not None:
+                self._fresh.append(st)
             self._errors.append(st.ex * 1e3)
             self._ages.append(now - st.t)
             self._sim_t.append(st.sim_t)
@@ -175,12 +182,17 @@ class TunerNode:
         return latency, max(0.0, 1.0 - len(self._errors) / expected)
 
     def step(self, now: float) -> None:
-        """Take in state; at the end of each tuning period, tune and publish."""
+        """Take in state; at the end of each tuning period, tune and publish; between
+        decisions, let the shield (if any) cut diverging gains."""
         if self._next_tune is None:
             self.gains = dict(self.tuner.reset(dict(self._initial), seed=self._seed))
             self._next_tune = now + self.tune_period
+            if self.shield is not None:
+                self.shield.reset()
+                self.shield.hold(now)
             self.publish(now)
         obs = self.observe(now)
+        published = False
         if obs is None:
             self._take_in(now)
         else:
@@ -192,14 +204,45 @@ class TunerNode:
             self.decisions += 1
             new = self.tuner.update(obs)
             self._log(now, obs.errors_mm)
+            if new and self.shield is not None and any(
+                    self.gains.get(k) != g for k, g in new.items()):
+                self.shield.hold(now)
             if new:
                 self.gains.update(new)
                 self.publish(now)
-                return
-        if self._next_pub is not None and now >= self._next_pub:
+                published = True
+        if self._fresh:
+            published = self._shield(now) or published
+        if not published and self._next_pub is not None and now >= self._next_pub:
             self.publish(now)
+
+    def _shield(self, now: float) -> bool:
+        """Run the shield over the states received since the last step; True if it tripped
+        (and published backed-off gains)."""
+        fresh, self._fresh = self._fresh, []
+        tripped = None
+        for st in fresh:
+            if st.sim_t <= self._shield_t:
+                continue  # a late, older sample: the shield follows the loop in sample order
+            self._shield_t = st.sim_t
+            sp = (st.sp_x if st.sp_x is not None else st.ex + st.x) * 1e3
+            g = self.shield.check(t=now, error_mm=st.ex * 1e3, setpoint_mm=sp,
+                                  gains=(tripped or self.gains)["axial"],
+                                  until_decision=self._next_tune - now)
+            if g is not None:
+                tripped = {**self.gains, "axial": g}
+        if tripped is None:
+            return False
+        self.gains = tripped
+        notify = getattr(self.tuner, "shielded", None)
+        if notify is not None:
+            notify(tripped["axial"])
+        log.info("shield: the loop is diverging; gains backed off to %s", tripped["axial"])
+        self.publish(now)
+        return True
 
     def summary(self) -> dict:
         return {"tuner": getattr(self.tuner, "name", "tuner"), "gains_published": self.published,
                 "decisions": self.decisions, "rejects": self.rejects,
+                "shield_trips": self.shield.trips if self.shield is not None else 0,
                 "gains_axial": list(self.gains["axial"].as_tuple())}

@@ -23,7 +23,7 @@ from cathlab.cli.common import (
     show_progress,
     tuner_for,
 )
-from cathlab.errors import Interrupted
+from cathlab.errors import Interrupted, UsageError
 from cathlab.scenario import Scenario
 from tuner import known_tuners
 
@@ -144,23 +144,44 @@ def cmd_train(args: argparse.Namespace) -> int:
     import time as _time
 
     from cathlab.edge import check_out_path
-    from cathlab.training import evaluate, from_scenario, train
-    from tuner.drl import DrlConfig
+    from cathlab.training import evaluate, fine_tune_agent, from_scenario, train
+    from tuner.drl.config import PRESETS
     from tuner.drl.policy import save_policy
     from tuner.drl.train import save_curves
 
     out = check_out_path("--out", args.out)
     check_out_path("--out", out.with_suffix(".png"))  # the curves go beside it
     scenario = load(args)
-    config, env_kwargs = from_scenario(scenario, DrlConfig())
-    # --steps sets the episode length; the turns held at setpoint 0 at its start (the paper's
-    # 10 of 100) must leave at least one turn to measure, or a tiny budget measures nothing.
-    config = replace(config, episodes=args.episodes, steps=args.steps,
-                     zero_first=min(config.zero_first, args.steps - 1))
-    print(f"training the DRL tuner on {scenario.name}: {args.episodes} episodes x {args.steps} "
-          f"steps, seed {args.seed}", file=sys.stderr)
+    agent = None
+    if args.init is not None:
+        if args.agent is not None:
+            raise UsageError("--agent with --init: the policy being fine-tuned decides the "
+                             "agent (drop --agent)")
+        from tuner.drl import load_policy
+
+        trained = load_policy(args.init)  # PolicyError: one line at the edge
+        config, env_kwargs = from_scenario(scenario, trained.config)
+        try:
+            agent = fine_tune_agent(trained, config, seed=args.seed)
+        except ValueError as exc:
+            raise UsageError(f"--init {args.init}: {exc}") from None
+        what = f"fine-tuning {args.init} on {scenario.name}"
+    else:
+        name = args.agent or "paper"
+        config, env_kwargs = from_scenario(scenario, PRESETS[name])
+        what = f"training the {name} DRL tuner on {scenario.name}"
+    steps = config.steps if args.steps is None else args.steps
+    if args.episodes is not None:
+        episodes = args.episodes
+    else:  # the preset's budget; a fine-tuning run gets the paper's 20 episodes
+        episodes = 20 if agent is not None else config.episodes
+    # The turns held at setpoint 0 at an episode's start (the paper's 10 of 100) must leave at
+    # least one turn to measure, or a tiny budget measures nothing.
+    config = replace(config, episodes=episodes, steps=steps,
+                     zero_first=min(config.zero_first, steps - 1))
+    print(f"{what}: {episodes} episodes x {steps} steps, seed {args.seed}", file=sys.stderr)
     t0 = _time.perf_counter()
-    agent, metrics = train(config, env_kwargs, seed=args.seed,
+    agent, metrics = train(config, env_kwargs, seed=args.seed, agent=agent,
                            progress=show_progress(quiet=args.quiet))
     wall = _time.perf_counter() - t0
     held = evaluate(agent, env_kwargs, seed=args.seed + 10_000, episodes=args.eval_episodes,
@@ -169,7 +190,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                     config=config)
     meta = {"scenario": scenario.name, "command": " ".join(["cathlab", *sys.argv[1:]]),
             "metrics": metrics, "train_wall_s": wall,
-            "training": {"episodes": args.episodes, "steps": args.steps},
+            "init": str(args.init) if args.init is not None else None,
+            "training": {"episodes": episodes, "steps": steps, "env_steps": agent.steps},
             "evaluation": {"seed": args.seed + 10_000, "episodes": args.eval_episodes,
                            "final_error_mm_mean": held.mean_mm, "final_error_mm_std": held.std_mm,
                            "base_gains_final_error_mm_mean": base.mean_mm}}
@@ -245,9 +267,18 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
 
     tr = sub.add_parser("train", help="train the paper's DRL tuner and save a policy file")
     scenario_args(tr, optional=True)
-    tr.add_argument("--episodes", type=int_in(1), default=20, help="episodes (paper: 20)")
-    tr.add_argument("--steps", type=int_in(1), default=100,
-                    help="tuning steps per episode (paper: 100)")
+    tr.add_argument("--agent", choices=("paper", "adaptive"),
+                    help="the agent (tuner/drl/config.py PRESETS): the paper's DQN (default) or "
+                         "the adaptive one")
+    tr.add_argument("--init", type=Path, metavar="POLICY",
+                    help="fine-tune this trained policy instead of starting from scratch "
+                         "(episodic policy transfer)")
+    tr.add_argument("--episodes", type=int_in(1),
+                    help="episodes (default: the agent's budget; paper 20, adaptive 300; "
+                         "20 with --init)")
+    tr.add_argument("--steps", type=int_in(1),
+                    help="tuning steps per episode (default: the scenario's setpoints.count; "
+                         "paper 100)")
     tr.add_argument("--seed", type=SEED, default=0, help="seed (training is deterministic on CPU)")
     tr.add_argument("--out", default="policies/drl.pt", metavar="FILE.pt",
                     help="policy file (curves go to FILE.png)")

@@ -79,6 +79,8 @@ class DrlConfig:
             also by three factors at once).
         reward: ``"paper"`` (Eq. 8-9) or ``"log"`` (plus a log-error term below epsilon).
         n_step: returns over n env steps in the TD target (1: the paper's one-step target).
+        shield: the stability shield (:mod:`tuner.shield`) in training and in the deployed
+            tuner: gains backed off between decisions when the loop diverges.
         dueling: a dueling head (separate value and advantage streams over the third dense
             layer; off: the paper's four dense layers).
 
@@ -115,6 +117,7 @@ class DrlConfig:
     reward: str = "paper"
     n_step: int = 1
     dueling: bool = False
+    shield: bool = False
 
     def __post_init__(self) -> None:
         # JSON round trips give lists: store tuples so equality and hashing hold
@@ -160,7 +163,7 @@ class DrlConfig:
         if self.loss not in LOSSES:
             raise ValueError(f"DrlConfig.loss = {self.loss!r}: expected one of {', '.join(LOSSES)}")
         _num("max_grad_norm", self.max_grad_norm, "a norm >= 0 (0 disables)", self.max_grad_norm >= 0)
-        for name in ("double_dqn", "dueling"):
+        for name in ("double_dqn", "dueling", "shield"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected a bool")
         _int("torch_threads", self.torch_threads, 1, 256)
@@ -219,13 +222,16 @@ class DrlConfig:
 #:   link needs (each piece switchable on its own, measured in bench/ablation.py): the plant-
 #:   and link-identifying features, absolute gain sets as well as the fine steps (the paper's
 #:   DQN picks gain values), a log-error reward, 3-step returns, Double-DQN targets, a
-#:   dueling head, start gains half the paper's and half log-uniform, and an exploration
-#:   schedule and replay sized for a 20 000-step budget.
+#:   dueling head, the stability shield, a short discount (0.5: an absolute gain set acts for
+#:   the window it is commanded for), start gains half the paper's and half log-uniform, and
+#:   an exploration schedule and replay sized for its budget: 300 episodes of the adaptive
+#:   scenario's 50 steps, 15 000 env steps.
 PRESETS: dict[str, DrlConfig] = {
     "paper": DrlConfig(),
     "adaptive": DrlConfig(
         features="adaptive", actions="grid", reward="log", n_step=3, double_dqn=True,
-        dueling=True, base_gains="mixed", epsilon_decay_steps=5000,
+        episodes=300, dueling=True, shield=True, gamma=0.5, base_gains="mixed",
+        epsilon_decay_steps=5000,
         replay_capacity=20_000, learning_starts=500, target_sync_every=500,
     ),
 }

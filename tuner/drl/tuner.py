@@ -44,6 +44,7 @@ import numpy as np
 from slave import Gains
 from tuner.base import FixedTuner, Tuner, TuningObservation
 from tuner.drl.errors import PolicyError
+from tuner.shield import Shield, ShieldConfig
 
 if TYPE_CHECKING:
     from tuner.drl.agent import DqnAgent
@@ -121,6 +122,10 @@ class DrlTuner(Tuner):
         self.checkpoints = 0
         self.last_action: int | None = None
         self._prev: tuple[np.ndarray, int] | None = None
+        #: The stability shield the policy was trained with (:mod:`tuner.shield`), run by the
+        #: tuner node between decisions.
+        self.shield = (Shield(ShieldConfig(), self.policy.bounding.bounds)
+                       if self.policy.config.shield else None)
 
     @classmethod
     def or_fallback(cls, policy: str | Path | Policy, fallback_gains: Gains | dict[str, Gains],
@@ -167,6 +172,10 @@ class DrlTuner(Tuner):
                 self.save_checkpoint()
         new = self._choose_and_command()
         return None if new == before else {"axial": new}
+
+    def shielded(self, gains: Gains) -> None:
+        """The shield backed the gains off to ``gains``: the next action steps from them."""
+        self.state.log_gains = self.state.bounding.start(gains)
 
     # -- helpers -------------------------------------------------------------------------------
     def _choose_and_command(self) -> Gains:
