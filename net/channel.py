@@ -29,6 +29,20 @@ What happens to one offered message, in this order (names as in ``tc netem``):
 
 Messages are released in release-time order, ties in offer order (stable).
 
+**The link's transport** (``link``) decides what a lost message becomes:
+
+* ``"udp"`` (default): it is gone, as above: a datagram link (Zenoh over UDP) loses the message
+  with the packet.
+* ``"tcp"``: it is retransmitted, never lost: it arrives ``retransmit_s`` late (the receiver's
+  next packets reveal the gap and the sender resends), and each retransmission is lost again
+  with probability ``loss``, then waits for the retransmission timeout ``rto_s``, doubled for
+  every further loss (exponential backoff). Delivery is in order: no message is released before
+  one offered earlier (head-of-line blocking: the messages behind a retransmitted one wait for
+  it), so jitter, ``reorder`` and ``duplicate`` have no effect. Outage windows still drop. The
+  defaults (``retransmit_s`` 15 ms, ``rto_s`` 220 ms) are calibrated against Linux TCP carrying
+  the master's 100 Hz setpoints over Zenoh with 5 % kernel packet loss (``experiments/links.py``,
+  docs/NETWORK.md): ``retransmit_s`` scales with the stream's message interval.
+
 Example:
     >>> ch = Channel(Impairments(delay_s=0.1), seed=0)
     >>> ch.offer(b"a", now=0.0)
@@ -46,10 +60,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["JITTER_DISTS", "Channel", "Impairments"]
+__all__ = ["JITTER_DISTS", "LINKS", "Channel", "Impairments"]
 
 JITTER_DISTS: tuple[str, ...] = ("uniform", "normal", "pareto")
+LINKS: tuple[str, ...] = ("udp", "tcp")
 MAX_DELAY_S = 10.0
+#: A message retransmitted this many times in a row is given up on (dropped), as TCP would
+#: eventually abort the connection; at loss <= 0.5 it practically never happens.
+MAX_RETRANSMITS = 15
 
 
 def _check_float(name: str, value: Any, lo: float, hi: float, unit: str = "") -> float:
@@ -89,7 +107,9 @@ class Impairments:
     """One direction's network impairment profile; validated at construction.
 
     All probabilities are in ``[0, 1]``; ``delay_s`` and ``jitter_s`` in ``[0, 10]`` s;
-    ``pareto_shape`` in ``(1, 100]`` (finite mean). See the module docstring for semantics.
+    ``pareto_shape`` in ``(1, 100]`` (finite mean); ``link`` is ``"udp"`` (a lost message is
+    gone) or ``"tcp"`` (it is retransmitted after ``retransmit_s``, then ``rto_s`` doubling, both
+    in ``[0, 10]`` s, and delivered in order). See the module docstring for semantics.
 
     Example:
         >>> Impairments(delay_s=0.1, jitter_s=0.01, loss=0.02).is_none
@@ -112,6 +132,9 @@ class Impairments:
     duplicate: float = 0.0
     reorder: float = 0.0
     outages: tuple[tuple[float, float], ...] = ()
+    link: str = "udp"
+    retransmit_s: float = 0.015
+    rto_s: float = 0.22
 
     def __post_init__(self) -> None:
         def put(name: str, value: Any) -> None:
@@ -142,6 +165,11 @@ class Impairments:
         ):
             put(name, _check_float(name, getattr(self, name), 0.0, 1.0))
         put("outages", _check_outages(self.outages))
+        if self.link not in LINKS:
+            raise ValueError(f"Impairments.link = {self.link!r}: expected one of "
+                             + ", ".join(repr(k) for k in LINKS))
+        put("retransmit_s", _check_float("retransmit_s", self.retransmit_s, 0.0, MAX_DELAY_S, "s"))
+        put("rto_s", _check_float("rto_s", self.rto_s, 0.0, MAX_DELAY_S, "s"))
 
     @classmethod
     def none(cls) -> Impairments:
@@ -165,7 +193,7 @@ class Impairments:
             ...
             ValueError: Impairments: unknown key(s) 'delay'; allowed: delay_s, jitter_s, \
 jitter_dist, pareto_shape, loss, ge_p_good_to_bad, ge_p_bad_to_good, ge_loss_bad, \
-ge_loss_good, duplicate, reorder, outages
+ge_loss_good, duplicate, reorder, outages, link, retransmit_s, rto_s
         """
         if not isinstance(mapping, Mapping):
             raise ValueError(f"Impairments: expected a mapping, got {mapping!r}")
@@ -232,7 +260,8 @@ class Channel:
     With :meth:`Impairments.none` it takes a fast path: ``release`` returns everything offered
     so far, in offer order, whatever ``now`` is.
 
-    Counters: ``offered``, ``dropped_loss``, ``dropped_outage``, ``duplicated``, ``delivered``.
+    Counters: ``offered``, ``dropped_loss``, ``dropped_outage``, ``duplicated``, ``delivered``,
+    ``retransmitted`` (``link="tcp"``: messages that were lost at least once and resent).
 
     Example:
         >>> ch = Channel(Impairments(loss=1.0), seed=1)
@@ -260,7 +289,10 @@ class Channel:
         self._heap: list[tuple[float, int, bytes]] = []
         self._order = 0
         self._ge_bad = False
+        self._stream = impairments.link == "tcp"
+        self._last_release = -math.inf
         self.offered = 0
+        self.retransmitted = 0
         self.dropped_loss = 0
         self.dropped_outage = 0
         self.duplicated = 0
@@ -287,6 +319,19 @@ class Channel:
         """Messages scheduled but not yet released."""
         return len(self._ready) + len(self._heap)
 
+    def next_release(self) -> float | None:
+        """The earliest release time still scheduled (``None`` if nothing is; with the
+        pass-through fast path, whatever is pending is due at once: ``-inf``).
+
+        Example:
+            >>> ch = Channel(Impairments(delay_s=0.1), seed=0)
+            >>> ch.offer(b"a", 1.0); ch.next_release()
+            1.1
+        """
+        if self._passthrough:
+            return -math.inf if self._ready else None
+        return self._heap[0][0] if self._heap else None
+
     def stats(self) -> dict[str, int]:
         """A snapshot of the counters (plus ``pending``).
 
@@ -300,6 +345,7 @@ class Channel:
             "dropped_outage": self.dropped_outage,
             "duplicated": self.duplicated,
             "delivered": self.delivered,
+            "retransmitted": self.retransmitted,
             "pending": self.pending,
         }
 
@@ -332,6 +378,9 @@ class Channel:
                     self._ge_bad = True
         if imp.loss > 0.0 and rng.random() < imp.loss:
             lost = True
+        if self._stream:
+            self._schedule_in_order(payload, now, lost)
+            return
         if lost:
             self.dropped_loss += 1
             return
@@ -371,6 +420,29 @@ class Channel:
         if self._in_outage(at):
             self.dropped_outage += 1
             return
+        heapq.heappush(self._heap, (at, self._order, payload))
+        self._order += 1
+
+    def _schedule_in_order(self, payload: bytes, now: float, lost: bool) -> None:
+        """``link="tcp"``: a lost message is resent (``retransmit_s``, then ``rto_s`` doubling
+        per further loss) and nothing overtakes an earlier message."""
+        imp = self.impairments
+        extra = 0.0
+        if lost:
+            self.retransmitted += 1
+            extra = imp.retransmit_s
+            tries = 1
+            while imp.loss > 0.0 and self._rng.random() < imp.loss:
+                if tries >= MAX_RETRANSMITS:
+                    self.dropped_loss += 1
+                    return
+                extra += imp.rto_s * 2.0 ** (tries - 1)
+                tries += 1
+        at = max(now + self._sample_delay() + extra, self._last_release)
+        if self._in_outage(at):
+            self.dropped_outage += 1
+            return
+        self._last_release = at
         heapq.heappush(self._heap, (at, self._order, payload))
         self._order += 1
 

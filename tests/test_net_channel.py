@@ -50,6 +50,7 @@ def test_constant_delay_is_exact() -> None:
         "dropped_outage": 0,
         "duplicated": 0,
         "delivered": 4,
+        "retransmitted": 0,
         "pending": 0,
     }
 
@@ -263,3 +264,81 @@ def test_mapping_round_trip() -> None:
 def test_channel_requires_impairments() -> None:
     with pytest.raises(TypeError, match="Impairments.from_mapping"):
         Channel({"delay_s": 0.1}, seed=0)  # type: ignore[arg-type]
+
+
+# -- link = "tcp": a lost message is retransmitted, in order ---------------------------------
+
+def _stream(imp: Impairments, n: int, period: float = 0.01, seed: int = 0) -> list[tuple[int, float]]:
+    """Offer n messages every ``period`` s; return (seq, latency) in release order."""
+    ch = Channel(imp, seed=seed)
+    out: list[tuple[int, float]] = []
+    horizon = n * period + 60.0
+    step = period / 4
+    t, k = 0.0, 0
+    while t <= horizon and len(out) < n - ch.dropped_loss:
+        if k < n and t >= k * period - 1e-12:
+            ch.offer(k.to_bytes(4, "big"), k * period)
+            k += 1
+        for p in ch.release(t):
+            seq = int.from_bytes(p, "big")
+            out.append((seq, t - seq * period))
+        t += step
+    return out
+
+
+def test_tcp_link_loses_nothing_and_keeps_order() -> None:
+    out = _stream(Impairments(loss=0.05, link="tcp"), 4000)
+    assert [s for s, _ in out] == list(range(4000))
+
+
+def test_tcp_link_turns_loss_into_retransmission_delay_and_head_of_line_blocking() -> None:
+    imp = Impairments(loss=0.05, link="tcp", retransmit_s=0.015, rto_s=0.22)
+    ch = Channel(imp, seed=3)
+    for k in range(2000):
+        ch.offer(k.to_bytes(4, "big"), k * 0.01)
+    assert ch.retransmitted > 60 and ch.dropped_loss == 0
+    lat = np.array([lat for _, lat in _stream(imp, 2000, seed=3)])  # 2.5 ms resolution
+    # Lost messages arrive retransmit_s late (or a timeout later) ...
+    assert abs(np.median(lat[lat > 0.01]) - 0.015) <= 0.0025
+    # ... and the one right behind a lost one waits for it too (head-of-line blocking: 15 ms
+    # after the lost one, 5 ms after its own send), so more messages are late than were lost.
+    assert (lat > 0.003).sum() > ch.retransmitted
+    assert np.isclose(lat, 0.005, atol=0.0026).sum() > 0.5 * ch.retransmitted
+    assert lat.max() >= 0.22  # some retransmission was lost too: a timeout
+
+
+def test_tcp_link_without_loss_is_the_plain_delay() -> None:
+    out = _stream(Impairments(delay_s=0.05, jitter_s=0.02, link="tcp"), 500)
+    assert [s for s, _ in out] == list(range(500))  # jitter cannot reorder an in-order link
+    lat = np.array([lat for _, lat in out])
+    assert lat.min() >= 0.03 - 0.0025 and lat.max() <= 0.07 + 0.0025 + 0.01
+
+
+def test_udp_link_is_the_default_and_drops() -> None:
+    assert Impairments().link == "udp"
+    ch = Channel(Impairments(loss=0.05), seed=0)
+    for k in range(4000):
+        ch.offer(b"x", k * 0.01)
+    assert 0.04 < ch.dropped_loss / 4000 < 0.06 and ch.retransmitted == 0
+
+
+def test_tcp_link_gives_up_after_many_lost_retransmissions() -> None:
+    ch = Channel(Impairments(loss=1.0, link="tcp"), seed=0)
+    ch.offer(b"x", 0.0)
+    assert ch.dropped_loss == 1 and ch.pending == 0
+
+
+def test_tcp_link_is_seeded() -> None:
+    imp = Impairments(loss=0.1, link="tcp")
+    assert _stream(imp, 1000, seed=5) == _stream(imp, 1000, seed=5)
+    assert _stream(imp, 1000, seed=5) != _stream(imp, 1000, seed=6)
+
+
+@pytest.mark.parametrize(("kw", "msg"), [
+    ({"link": "sctp"}, "Impairments.link = 'sctp': expected one of 'udp', 'tcp'"),
+    ({"retransmit_s": -0.1}, r"Impairments.retransmit_s = -0.1: expected a finite float in \[0, 10\] s"),
+    ({"rto_s": float("inf")}, r"Impairments.rto_s = inf: expected"),
+])
+def test_link_settings_are_validated(kw: dict, msg: str) -> None:
+    with pytest.raises(ValueError, match=msg):
+        Impairments(**kw)
