@@ -5,8 +5,12 @@ certificate per role; every role also gets a random password, and the router get
 user/password dictionary. Each process is given only its own folder::
 
     DIR/ca/ca.pem, ca-key.pem             the CA (keep ca-key.pem offline; never mounted)
-    DIR/router/ca.pem, cert.pem, key.pem, users.txt
+    DIR/router/ca.pem, cert.pem, key.pem, users.txt, user, password
     DIR/<role>/ca.pem, cert.pem, key.pem, user, password     (role = master, slave, tuner)
+
+The router's own ``user``/``password`` (user ``router``, in ``users.txt`` too) let its container
+healthcheck (``cathlab health router``) open an authenticated session; no access-control subject
+names it, so that session may neither put nor subscribe.
 
 The router certificate names ``localhost``, ``router`` (the compose service) and 127.0.0.1 /
 ::1 in its subjectAltName, so clients verify the name they connect to. A client certificate's
@@ -156,6 +160,14 @@ def _mkdir(path: Path) -> Path:
     return path
 
 
+def _credentials(folder: Path, user: str) -> str:
+    """Write ``folder/user`` and a new random ``folder/password`` (0600); return the password."""
+    password = secrets.token_urlsafe(24)  # [A-Za-z0-9_-]: no ':' to break the dictionary
+    write_private(folder / "password", (password + "\n").encode())
+    _write_public(folder / "user", (user + "\n").encode())
+    return password
+
+
 def generate(out: Path | str, *, roles: Sequence[str] = ROLES, router_dns: Sequence[str] = ROUTER_DNS,
              router_ips: Sequence[str] = ROUTER_IPS, days: float = 825, force: bool = False) -> Path:
     """Write the CA, the router's and each role's folder under ``out``; return ``out``.
@@ -187,24 +199,27 @@ def generate(out: Path | str, *, roles: Sequence[str] = ROLES, router_dns: Seque
     _write_public(router / "ca.pem", ca_pem)
     _write_public(router / "cert.pem", _pem_cert(cert))
     write_private(router / "key.pem", _pem_key(key))
-    users = []
+    users = [f"router:{_credentials(router, 'router')}"]
     for role in roles:
         d = _mkdir(out / role)
         key, cert = issue(ca_key, ca_cert, role, server=False, days=days)
-        password = secrets.token_urlsafe(24)  # [A-Za-z0-9_-]: no ':' to break the dictionary
         _write_public(d / "ca.pem", ca_pem)
         _write_public(d / "cert.pem", _pem_cert(cert))
         write_private(d / "key.pem", _pem_key(key))
-        write_private(d / "password", (password + "\n").encode())
-        _write_public(d / "user", (role + "\n").encode())
-        users.append(f"{role}:{password}")
+        users.append(f"{role}:{_credentials(d, role)}")
     write_private(router / "users.txt", ("\n".join(users) + "\n").encode())
     return out
 
 
 def main_certs(out: str, *, force: bool = False, dns: Sequence[str] = (), ips: Sequence[str] = ()) -> str:
-    """What ``cathlab certs`` prints after :func:`generate`."""
-    d = generate(out, router_dns=(*ROUTER_DNS, *dns), router_ips=(*ROUTER_IPS, *ips), force=force)
+    """What ``cathlab certs`` prints after :func:`generate`; a folder that cannot be written is
+    a :class:`CertsError` naming it (e.g. a container user without write access to a mount)."""
+    try:
+        d = generate(out, router_dns=(*ROUTER_DNS, *dns), router_ips=(*ROUTER_IPS, *ips), force=force)
+    except OSError as exc:
+        raise CertsError(f"cannot write {exc.filename or out}: {exc.strerror or exc} (as uid "
+                         f"{os.getuid()}; in a container, run it as your user: docker run "
+                         "--user \"$(id -u):$(id -g)\" ...)") from None
     lines = [f"wrote {d}/: ca/ (keep ca-key.pem offline), router/, " + ", ".join(f"{r}/" for r in ROLES),
              f"router name(s): {', '.join((*ROUTER_DNS, *dns, *ROUTER_IPS, *ips))}",
              f"start the router with: cathlab router --listen tls/127.0.0.1:7447 --secure {d}/router",

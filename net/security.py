@@ -65,8 +65,18 @@ def read_secret(path: str | os.PathLike[str]) -> str:
 
 
 def _file(name: str, value: str | None) -> None:
-    if value is not None and not Path(value).is_file():
-        raise ValueError(f"SecurityConfig.{name} = {value!r}: no such file")
+    if value is None:
+        return
+    try:
+        if not Path(value).is_file():
+            raise ValueError(f"SecurityConfig.{name} = {value!r}: no such file")
+        with open(value, "rb"):
+            pass
+    except PermissionError:
+        # The files of `cathlab certs` are 0600 and their folders 0700: only their owner reads them.
+        raise ValueError(f"SecurityConfig.{name} = {value!r}: not readable by this process (uid "
+                         f"{os.getuid()}); run it as the files' owner (with compose: "
+                         "CATHLAB_UID=$(id -u) CATHLAB_GID=$(id -g))") from None
 
 
 @dataclass(frozen=True, kw_only=True)
