@@ -35,6 +35,9 @@ from tuner.files import atomic_write
 
 GAINS_FORMAT = 1
 TUNED_DIR = Path("tuned")
+#: The policy ``drl`` uses when none is given: the one shipped beside the code (trained on the
+#: paper scenario, ``cathlab train``), so ``--tuner drl`` works out of the box, in the image too.
+SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "policies" / "paper-drl.pt"
 
 
 class TunedGains(FixedTuner):
@@ -172,7 +175,8 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
                 checkpoint: Path | None = None, fallback: bool = False) -> Tuner:
     """The tuner ``name`` set up for ``scenario``.
 
-    ``zn`` and ``optimal`` use a saved gains file (``gains_file``, else the default
+    ``drl`` runs ``policy``, by default :data:`SHIPPED_POLICY`. ``zn`` and ``optimal`` use a
+    saved gains file (``gains_file``, else the default
     ``tuned/<scenario>.<tuner>.json`` if present), else they tune now.
     """
     if name not in known_tuners():
@@ -187,8 +191,10 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
         from tuner.drl.tuner import DrlTuner
 
         if policy is None:
-            raise ScenarioError("tuner 'drl' needs a policy file: --policy FILE (e.g. "
-                                "policies/paper-drl.pt)")
+            if not SHIPPED_POLICY.is_file():
+                raise ScenarioError("tuner 'drl' needs a policy file: --policy FILE (the shipped "
+                                    f"{SHIPPED_POLICY} is not there)")
+            policy = SHIPPED_POLICY
         kw = {"online": online}
         if online and checkpoint is not None:
             kw.update(checkpoint_every=10, checkpoint_path=checkpoint)
