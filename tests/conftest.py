@@ -20,3 +20,51 @@ def ideal_sensor_params() -> PlantParams:
     return replace(PlantParams.for_variant("rigid"),
                    sensor=SensorParams(axial_resolution=0.0, axial_noise_std=0.0,
                                        rotation_resolution=0.0, rotation_noise_std=0.0))
+
+
+# -- nothing left behind ---------------------------------------------------------------------
+
+def _lines(argv: list[str]) -> list[str]:
+    import subprocess
+
+    try:
+        r = subprocess.run(argv, capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return []
+    return [line for line in r.stdout.splitlines() if line.strip()] if r.returncode == 0 else []
+
+
+def _system_state() -> dict[str, set[str]]:
+    """What the container and network-host tests could leave behind on this machine."""
+    import re
+    import shutil
+
+    state = {
+        "network namespaces": {line.split()[0] for line in _lines(["ip", "netns", "list"])},
+        "veth links": {line.split(":")[1].strip() for line in _lines(["ip", "-o", "link", "show", "type", "veth"])},
+        "qdiscs": set(_lines(["tc", "qdisc", "show"])),
+        # iptables-save without its comments (dates) and packet counters
+        "iptables rules": {re.sub(r"\[\d+:\d+\]", "", line) for line in _lines(["iptables-save"])
+                           if not line.startswith("#")} if shutil.which("iptables-save") else set(),
+    }
+    if shutil.which("docker") and _lines(["docker", "info", "--format", "{{.ServerVersion}}"]):
+        state["containers"] = set(_lines(["docker", "ps", "-aq"]))
+        state["volumes"] = set(_lines(["docker", "volume", "ls", "-q"]))
+        state["networks"] = set(_lines(["docker", "network", "ls", "-q"]))
+        # Images other than the tests' own tags (cathlab:local, cathlab:viewer).
+        images = _lines(["docker", "image", "ls", "-a", "--no-trunc", "--format", "{{.ID}} {{.Repository}}:{{.Tag}}"])
+        ours = {line.split()[0] for line in images if line.split()[1] in ("cathlab:local", "cathlab:viewer")}
+        state["images"] = {line.split()[0] for line in images} - ours
+    return state
+
+
+@pytest.fixture(scope="session", autouse=True)
+def nothing_left_behind():
+    """After the session, no network namespace, veth, qdisc or iptables rule of this machine, and
+    no container, volume, network or image of its Docker daemon, that was not there before."""
+    before = _system_state()
+    yield
+    after = _system_state()
+    left = {k: sorted(after[k] - before.get(k, set())) for k in after}
+    left = {k: v for k, v in left.items() if v}
+    assert not left, f"the tests left this behind: {left}"

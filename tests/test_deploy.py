@@ -1,12 +1,13 @@
 """Deployment: the Dockerfile, compose.yaml and its secure override, ``cathlab certs``, and the
 Zenoh security (TLS, user/password, access control) of the secure profile.
 
-No Docker engine runs here, so compose is tested the way a person would check it without one:
-the files are parsed (PyYAML) and interpolated like compose does (``${VAR:-default}``); every
-command must be a valid invocation; then the services' commands run as local processes with the
-same arguments and environment, the service name ``router`` mapped to 127.0.0.1, the mounted
-folders mapped to local ones, free ports instead of 7447/9090/9876, and each ``depends_on``
-condition honoured (``service_healthy``: the service's own healthcheck command passes).
+These tests need no Docker engine (tests/test_compose_docker.py runs the same files on a real
+one): the files are parsed (PyYAML) and interpolated like compose does (``${VAR:-default}``);
+every command and healthcheck must be a valid invocation; then the services' commands run as
+local processes with the same arguments and environment, the service name ``router`` mapped to
+127.0.0.1, the mounted folders mapped to local ones, free ports instead of 7447/9090/9876, and
+each ``depends_on`` condition honoured (``service_healthy``: the service's own healthcheck
+command passes, run with the service's environment).
 """
 
 from __future__ import annotations
@@ -109,9 +110,10 @@ def services(profile: str, env: dict[str, str] | None = None) -> dict[str, dict]
 
 
 def dockerfile_entrypoint() -> list[str]:
-    m = re.search(r"^ENTRYPOINT\s+(\[.*\])\s*$", (ROOT / "Dockerfile").read_text(), re.M)
-    assert m, "Dockerfile has no exec-form ENTRYPOINT"
-    return json.loads(m[1])
+    """The exec-form ENTRYPOINT of the Dockerfile's default (last) stage."""
+    found = re.findall(r"^ENTRYPOINT\s+(\[.*\])\s*$", (ROOT / "Dockerfile").read_text(), re.M)
+    assert found, "Dockerfile has no exec-form ENTRYPOINT"
+    return json.loads(found[-1])
 
 
 def argv_of(service: dict) -> list[str]:
@@ -129,7 +131,7 @@ def local_exe(argv: list[str]) -> list[str]:
     if argv[0] == "rerun":
         exe = Path(sys.executable).with_name("rerun")
         return [str(exe) if exe.exists() else shutil.which("rerun") or "rerun", *argv[1:]]
-    if argv[0] == "python":
+    if argv[0] in ("python", "python3"):
         return [sys.executable, *argv[1:]]
     raise AssertionError(f"unexpected executable {argv[0]!r}")
 
@@ -148,11 +150,45 @@ def test_compose_has_the_services_with_init_healthchecks_and_recordings(profile:
     assert set(svc) == {"router", "slave", "tuner", "master", "viewer"}
     config = load(*PROFILES[profile])
     assert "recordings" in config["volumes"]
+    assert "name" not in config  # docker-compose 1.29 refuses a top-level name
     for name, s in svc.items():
         assert s.get("init") is True, name
         assert s["healthcheck"]["test"][0] in ("CMD", "CMD-SHELL"), name
+        assert "start_interval" not in s["healthcheck"], name  # Compose v2 refuses it on Engine < 25
+        assert "ulimits" not in s, name  # compose.rt.yaml: a runtime that cannot set rtprio refuses
         assert any(str(v).startswith("recordings:/data/recordings") for v in s["volumes"]), name
-        assert s["image"] == "cathlab:local" and s["build"]["context"] == ".", name
+        assert s["image"] == ("cathlab:viewer" if name == "viewer" else "cathlab:local"), name
+    # One image for the nodes, built by one service; the slim viewer image by the viewer.
+    builders = {n: s["build"] for n, s in svc.items() if "build" in s}
+    assert set(builders) == {"router", "viewer"}, builders
+    assert builders["router"]["target"] == "cathlab" and builders["viewer"]["target"] == "viewer"
+    assert all(b["context"] == "." for b in builders.values())
+    # Every node depends on the router, so the image exists before the first one starts.
+    assert all(svc[n]["depends_on"]["router"]["condition"] == "service_healthy" for n in NODES)
+
+
+@pytest.mark.parametrize("profile", PROFILES)
+def test_healthchecks_test_each_nodes_own_liveness(profile: str) -> None:
+    """Not the router's reachability: ``cathlab.health ROLE`` (token + fresh message), with the
+    node's own endpoint and domain; the viewer's own web page."""
+    from cathlab.health import build_parser
+
+    for name, s in services(profile).items():
+        test = s["healthcheck"]["test"][1:]
+        if name == "viewer":
+            assert "127.0.0.1:9090" in " ".join(test)
+            continue
+        assert test[:3] == ["python", "-m", "cathlab.health"], (name, test)
+        args = build_parser().parse_args(test[3:])
+        assert args.role == name, (name, test)
+        if name != "router":
+            cmd = argv_of(s)
+            assert args.connect == cmd[cmd.index("--connect") + 1] and args.domain == "cathlab", name
+
+
+def test_the_rt_override_gives_the_slave_rtprio_only() -> None:
+    rt = yaml.safe_load((ROOT / "compose.rt.yaml").read_text())
+    assert rt == {"services": {"slave": {"ulimits": {"rtprio": 50}}}}
 
 
 @pytest.mark.parametrize("profile", PROFILES)
@@ -202,7 +238,8 @@ def test_environment_variables_are_documented_defaulted_and_used() -> None:
     in_commands = _interpolated_command_vars("plain") | _interpolated_command_vars("secure")
     others = {v for v in used if v not in in_commands}
     assert others <= {"CATHLAB_BIND", "CATHLAB_ROUTER_PORT", "CATHLAB_WEB_PORT", "CATHLAB_GRPC_PORT",
-                      "CATHLAB_UID", "CATHLAB_GID", "CATHLAB_CERTS"}, others
+                      "CATHLAB_UID", "CATHLAB_GID", "CATHLAB_CERTS", "CATHLAB_BASE_IMAGE",
+                      "CATHLAB_TORCH_FIND_LINKS", "CATHLAB_BUILD_NETWORK"}, others
 
 
 @pytest.mark.parametrize(("var", "value", "service", "dest", "expected"), [
@@ -274,12 +311,22 @@ def test_secure_profile_mounts_only_each_role_folder_and_never_the_ca_key() -> N
 
 def test_dockerfile() -> None:
     text = (ROOT / "Dockerfile").read_text()
-    assert re.search(r"^FROM python:3\.11-slim\b", text, re.M)
-    assert "pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu" in text
-    assert text.index("torch==2.13.0") < text.index("-c constraints.txt")
+    # A normal public base by default; any python3 image (the tests: a debootstrap one) as an arg.
+    assert re.search(r"^ARG BASE_IMAGE=python:3\.11-slim$", text, re.M)
+    assert text.index("ARG BASE_IMAGE") < text.index("FROM ")
+    stages = re.findall(r"^FROM (\S+) AS (\S+)$", text, re.M)
+    assert stages == [("${BASE_IMAGE}", "python"), ("python", "viewer"), ("viewer", "cathlab")], stages
+    # torch: the CPU index by default, or a wheel folder (URL) where that index is unreachable.
+    assert "pip install torch==2.13.0 --index-url \"$TORCH_INDEX_URL\"" in text
+    assert "ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu" in text
+    assert '--find-links "$TORCH_FIND_LINKS" "torch==2.13.0+cpu"' in text
+    assert text.index("torch==2.13.0") < text.index("-r /tmp/requirements.txt")
     assert re.search(r"^ENV .*MUJOCO_GL=(egl|disable)", text, re.M | re.S)
-    user = re.findall(r"^USER\s+(\S+)", text, re.M)
-    assert user and user[-1] not in ("root", "0")
+    assert "# syntax" not in text and "--mount" not in text  # the classic builder of Engine 20.10
+    users = re.findall(r"^USER\s+(\S+)", text, re.M)
+    assert users and users[-1] not in ("root", "0")
+    viewer = text[text.index("AS viewer"):text.index("AS cathlab")]
+    assert re.findall(r"^USER\s+(\S+)", viewer, re.M) == ["cathlab"] and "torch" not in viewer
     assert dockerfile_entrypoint() == ["cathlab"]
     ignored = (ROOT / ".dockerignore").read_text().split()
     for entry in (".venv", ".git", "certs", "**/*.pem", "recordings"):
@@ -312,8 +359,8 @@ def test_certs_files_permissions_and_chain(tmp_path: Path) -> None:
     assert set(san.get_values_for_type(x509.DNSName)) >= {"localhost", "router"}
     assert "127.0.0.1" in {str(ip) for ip in san.get_values_for_type(x509.IPAddress)}
     users = dict(line.split(":", 1) for line in (out / "router" / "users.txt").read_text().split())
-    assert set(users) == set(NODES)
-    for role in NODES:
+    assert set(users) == {*NODES, "router"}  # the router's own user: for its healthcheck only
+    for role in (*NODES, "router"):
         assert (out / role / "password").stat().st_mode & 0o777 == 0o600
         assert users[role] == (out / role / "password").read_text().strip()
     assert (out / "router" / "users.txt").stat().st_mode & 0o777 == 0o600
@@ -410,10 +457,14 @@ class Stack:
         return self.procs[name]
 
     def healthy(self, name: str) -> bool:
-        test = self.services[name]["healthcheck"]["test"]
+        s = self.services[name]
+        test = s["healthcheck"]["test"]
         assert test[0] == "CMD", test
-        argv = [self.local(a, {}) for a in local_exe(test[1:])]
-        return subprocess.run(argv, capture_output=True, timeout=30).returncode == 0
+        mounts = self._mounts(s)
+        argv = [self.local(a, mounts) for a in local_exe(test[1:])]
+        env = {k: v for k, v in os.environ.items() if not k.startswith("CATHLAB_")}
+        env |= {k: self.local(str(v), mounts) for k, v in (s.get("environment") or {}).items()}
+        return subprocess.run(argv, capture_output=True, timeout=30, env=env, cwd=self.workdir).returncode == 0
 
     def wait_healthy(self, name: str, timeout: float = 30.0) -> None:
         deadline = time.monotonic() + timeout
@@ -446,9 +497,9 @@ class Stack:
 def _demo(profile: str, tmp_path: Path, env: dict[str, str]) -> Stack:
     stack = Stack(profile, tmp_path, env)
     try:
-        master = stack.start("master")  # starts router (healthy), slave, tuner first
+        master = stack.start("master")  # starts router, viewer, slave and tuner (healthy) first
         for name in NODES:
-            assert stack.healthy(name), f"{name} healthcheck failed"
+            stack.wait_healthy(name)  # the master too: its token and its setpoints
         assert master.wait(timeout=60) == 0, stack.stderr("master")
     finally:
         stack.stop()
