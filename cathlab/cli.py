@@ -14,6 +14,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from cathlab.errors import Interrupted, UsageError
+from cathlab.hosts import HostsError
 from cathlab.scenario import Scenario, ScenarioError, describe_fields, load_scenario
 from master import SetpointError
 from net.bus import BusConnectError
@@ -183,14 +184,17 @@ def _demo_processes(args: argparse.Namespace, scenario: Scenario, stop, web) -> 
           f"({scenario.name}, {args.duration:g} s, tuner {args.tuner or scenario.tuner.name}, "
           f"delay {args.delay_ms or 0:g} ms, jitter {args.jitter_ms or 0:g} ms, "
           f"loss {args.loss or 0:g}); Ctrl-C stops")
-    with tempfile.TemporaryDirectory(prefix="cathlab-demo-") as tmp:
+    from cathlab.hosts import hosts_context
+
+    with tempfile.TemporaryDirectory(prefix="cathlab-demo-") as tmp, \
+            hosts_context(args.hosts, args.viewer) as placement:
         tuner_args = ["--policy", str(args.policy)] if args.policy else []
         results = run_demo(str(resolve_scenario(args.scenario)), overrides=args.set or [],
                            net_args=net_args, tuner=args.tuner, tuner_args=tuner_args,
                            duration=args.duration,
                            workdir=Path(tmp), live=sys.stdout.isatty() or args.live,
                            record=Path(args.record) if args.record else None,
-                           viewer=args.viewer, stop=stop)
+                           viewer=args.viewer, stop=stop, placement=placement)
         errors = {c: (Path(tmp) / f"{c}.err").read_text()[-2000:] for c in results}
     master, slave = results.get("master"), results.get("slave")
     if stop.signal is not None:
@@ -427,6 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--live", action="store_true", help="live status line even when not a tty")
     d.add_argument("--record", metavar="FILE.rrd", help="write one Rerun recording of all processes")
     d.add_argument("--viewer", metavar="URL", help="stream to a live Rerun viewer (gRPC URL)")
+    d.add_argument("--hosts", action="store_true",
+                   help="run router, slave, tuner and master each on its own network host (a "
+                   "network namespace linked by a veth pair; needs root)")
     from cathlab.cli_tools import add_tool_commands, add_web_args
 
     add_web_args(d, "the live run (the viewer keeps serving after the run until Ctrl-C)")
@@ -563,6 +570,9 @@ def main(argv: list[str] | None = None) -> int:
     except Interrupted as exc:
         print(f"cathlab: {exc}", file=sys.stderr)
         return 128 + exc.signum
+    except HostsError as exc:  # `demo --hosts` where namespaces cannot be made
+        print(f"cathlab: error: {exc}", file=sys.stderr)
+        return 1
     except BusConnectError as exc:  # a dead or missing router / peer: not a usage error
         print(f"cathlab: error: {exc}", file=sys.stderr)
         return 1

@@ -20,6 +20,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from cathlab.realtime import StopFlag
 from net import Decoder, Keys, State, ZenohBus, ZenohConfig
@@ -72,15 +73,22 @@ class Demo:
     port: int = field(default_factory=free_port)
     domain: str = field(default_factory=lambda: f"demo{os.getpid()}")
     children: list[Child] = field(default_factory=list)
+    #: Where the processes run (``None``: here, on loopback); see :class:`cathlab.hosts.Placement`.
+    placement: Any = None
 
     @property
     def endpoint(self) -> str:
         return f"tcp/127.0.0.1:{self.port}"
 
+    def _connect(self, role: str) -> str:
+        return self.endpoint if self.placement is None else self.placement.connect(role, self.port)
+
     def _start(self, role: str, args: list[str]) -> Child:
         out = self.workdir / f"{role}.out"
         err = self.workdir / f"{role}.err"
         cmd = [sys.executable, "-m", "cathlab", role, *args]
+        if self.placement is not None:
+            cmd = [*self.placement.prefix(role), *cmd]
         proc = subprocess.Popen(cmd, stdout=out.open("w"), stderr=err.open("w"),
                                 stdin=subprocess.DEVNULL, close_fds=True)
         child = Child(role, proc, out, err)
@@ -89,7 +97,7 @@ class Demo:
 
     def start(self) -> None:
         self.workdir.mkdir(parents=True, exist_ok=True)
-        common = ["--connect", self.endpoint, "--domain", self.domain]
+        common = ["--domain", self.domain]
         if self.record or self.viewer:
             common += ["--recording-id", self.recording_id, "--time-origin", repr(self.time_origin)]
             if self.record:
@@ -97,14 +105,18 @@ class Demo:
             if self.viewer:
                 common += ["--viewer", self.viewer]
         sets = [a for o in self.overrides for a in ("--set", o)]
-        router = self._start("router", ["--listen", self.endpoint])
+        listen = [self.endpoint] if self.placement is None else self.placement.listen(self.port)
+        router = self._start("router", [a for ep in listen for a in ("--listen", ep)])
         deadline = time.monotonic() + 30
         while router.result() is None and router.proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)  # wait for its "up" line: clients then connect at once
-        self._start("slave", [self.scenario, *sets, *common, *self.net_args])
+        self._start("slave", [self.scenario, *sets, "--connect", self._connect("slave"), *common,
+                              *self.net_args])
         tuner = ["--tuner", self.tuner] if self.tuner else []
-        self._start("tuner", [self.scenario, *sets, *common, *tuner, *self.tuner_args])
-        self._start("master", [self.scenario, *sets, *common, "--duration", str(self.duration)])
+        self._start("tuner", [self.scenario, *sets, "--connect", self._connect("tuner"), *common,
+                              *tuner, *self.tuner_args])
+        self._start("master", [self.scenario, *sets, "--connect", self._connect("master"), *common,
+                               "--duration", str(self.duration)])
 
     def child(self, role: str) -> Child:
         return next(c for c in self.children if c.role == role)
@@ -140,20 +152,29 @@ def _status_line(st: State, lat_ms: float) -> str:
 def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner: str | None,
              duration: float, workdir: Path, live: bool = True, record: Path | None = None,
              viewer: str | None = None, tuner_args: list[str] | None = None,
-             stop: StopFlag | None = None) -> dict[str, dict | None]:
+             stop: StopFlag | None = None, placement: Any = None) -> dict[str, dict | None]:
     """Run the multi-process demo; return each process' summary (``None`` if it printed none).
 
     With ``record``, every process writes its part of one recording (same recording id, one
     time origin) and the parts are merged into ``record`` at the end. ``stop`` (default: a new
     :class:`StopFlag`) ends the run early on SIGINT / SIGTERM; its ``signal`` says which.
+    ``placement`` (a :class:`cathlab.hosts.Placement`) runs each process on its own network
+    host; the launcher then shows no live status (it is not on their network).
     """
-    from net.telemetry import merge_recordings, new_recording_id, role_path
+    from net.telemetry import new_recording_id
 
     demo = Demo(scenario, workdir, overrides, net_args, tuner, duration,
                 tuner_args=list(tuner_args or []), record=record, viewer=viewer,
-                recording_id=new_recording_id(), time_origin=time.monotonic())
+                recording_id=new_recording_id(), time_origin=time.monotonic(), placement=placement)
     stop = StopFlag() if stop is None else stop
     demo.start()
+    if placement is not None:
+        try:
+            _wait_for_master(demo, stop)
+        finally:
+            demo.stop()
+            _merge_parts(record)
+        return demo.results()
     print(f"router {demo.endpoint}, domain {demo.domain} (look inside: cathlab nodes --connect "
           f"{demo.endpoint})", flush=True)
     try:
@@ -179,11 +200,27 @@ def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner:
                 sys.stdout.write("\n")
     finally:
         demo.stop()
-        if record is not None:
-            parts = [role_path(record, r) for r in ("slave", "master", "tuner")]
-            parts = [p for p in parts if p.is_file()]
-            if parts:
-                merge_recordings(parts, record)
-                for p in parts:
-                    p.unlink()
+        _merge_parts(record)
     return demo.results()
+
+
+def _merge_parts(record: Path | None) -> None:
+    """Merge the processes' parts of ``record`` into it (and remove the parts)."""
+    from net.telemetry import merge_recordings, role_path
+
+    if record is not None:
+        parts = [role_path(record, r) for r in ("slave", "master", "tuner")]
+        parts = [p for p in parts if p.is_file()]
+        if parts:
+            merge_recordings(parts, record)
+            for p in parts:
+                p.unlink()
+
+
+def _wait_for_master(demo: Demo, stop: StopFlag) -> None:
+    """Until the master ends (or a node dies, or a signal): the launcher is off their network."""
+    master = demo.child("master").proc
+    while not stop and master.poll() is None:
+        if any(c.proc.poll() is not None for c in demo.children if c.role != "master"):
+            return
+        time.sleep(0.1)

@@ -396,6 +396,7 @@ class SlaveNode:
             **self.stats,
             "setpoint_loss": self.setpoint_loss(),
             **{f"latency_ms_p{q}": float(np.percentile(lat, q) * 1e3) for q in (25, 50, 75, 99)},
+            "latency_ms_max": float(lat.max() * 1e3),
             "latency_ms_std": float(lat.std() * 1e3),
             "gains_source": self.gains_source,
             "events": [[t, e] for t, e in self.events[-200:]],
