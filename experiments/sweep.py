@@ -37,7 +37,9 @@ mean/std/max, RMS, IAE, max error (mm), ``unstable`` = 1 when the max error exce
 rejects), ``errors.csv`` (one row per cell, seed and setpoint: its final error, for paired
 statistics; lockstep cells only), ``error_vs_delay_<topology>.png`` (mean final error vs delay
 per method, 95 % t-intervals across seeds, log y when it spans decades), ``meta.json``, and
-``recordings/<cell>.rrd`` for ``--record-cells``.
+``recordings/<cell>.rrd`` for ``--record-cells``. ``meta.json``'s ``nodes`` names, per cell run in
+this invocation, the node that ran it (``local:<hostname>``, or ``ray:<ip>:<node id>``), and
+``ray_nodes`` the Ray cluster's alive nodes.
 
 **Resumable.** Each finished cell is appended to the CSVs at once (flushed and fsynced: errors
 rows first, then its results row, so a results row means the cell is complete); a rerun skips the
@@ -47,6 +49,8 @@ one (lockstep runs are deterministic; wall times are not written to the CSVs).
 
 **Transports.** ``lockstep`` (default): every cell on a virtual clock, in a pool of ``jobs``
 spawned processes, or on a Ray cluster with ``ray=ADDRESS`` (``local`` starts one here).
+Ray spreads the cells over the cluster's nodes (``SPREAD``); every node must run this
+checkout's code in the same environment (e.g. one venv on a shared file system).
 ``zenoh``: the selected cells (``--only``) run through real processes - router, slave, tuner and
 master over Zenoh, via :func:`cathlab.demo.run_demo` - one at a time, in real time. Over Zenoh
 only the ``slave`` topology and the methods fixed, zn, optimal and fuzzy are supported (the
@@ -61,6 +65,7 @@ import argparse
 import csv
 import math
 import os
+import socket
 import sys
 import tempfile
 import time
@@ -78,6 +83,7 @@ from experiments.reproduce import (
     MethodSpec,
     RunTask,
     fmt_field,
+    init_worker,
     map_tasks,
     prepare_methods,
     resolve_path,
@@ -401,16 +407,41 @@ def require_ray() -> Any:
     return ray
 
 
-def ray_map(address: str, tasks: list[RunTask]) -> Iterator[dict]:
-    """Run ``tasks`` on a Ray cluster at ``address`` (``local``: start one here)."""
+def run_here(task: RunTask) -> dict:
+    """One cell in a local worker, its result naming the node that ran it."""
+    r = run_task(task)
+    r["node"] = f"local:{socket.gethostname()}"
+    return r
+
+
+def run_on_ray_node(task: RunTask) -> dict:
+    """One cell in a Ray worker, its result naming the node (IP and id) that ran it."""
+    import ray
+
+    init_worker()
+    r = run_task(task)
+    r["node"] = f"ray:{ray.util.get_node_ip_address()}:{ray.get_runtime_context().get_node_id()[:12]}"
+    return r
+
+
+def ray_map(address: str, tasks: list[RunTask], nodes: list[str] | None = None) -> Iterator[dict]:
+    """Run ``tasks`` on a Ray cluster at ``address`` (``local``: start one here), spread over
+    its nodes; ``nodes`` (if given) gets the cluster's alive nodes as ``ip:id``."""
     ray = require_ray()
     # The cluster's workers must import this checkout (same venv / an editable install).
-    ray.init(address=None if address == "local" else address, ignore_reinit_error=True)
-    remote = ray.remote(run_task)
-    pending = [remote.remote(t) for t in tasks]
-    while pending:
-        done, pending = ray.wait(pending, num_returns=1)
-        yield ray.get(done[0])
+    ray.init(address=None if address == "local" else address, ignore_reinit_error=True,
+             log_to_driver=False)
+    try:
+        if nodes is not None:
+            nodes += [f"{n['NodeManagerAddress']}:{n['NodeID'][:12]}" for n in ray.nodes() if n["Alive"]]
+        remote = ray.remote(run_on_ray_node).options(scheduling_strategy="SPREAD")
+        pending = [remote.remote(t) for t in tasks]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if address != "local":
+            ray.shutdown()  # disconnect this driver; the cluster stays up
 
 
 def run_zenoh_cell(scenario: Path, overrides: list[str], method: MethodSpec, seed: int,
@@ -492,6 +523,8 @@ def sweep(grid: str | Path | Grid, out: Path, jobs: int = 2, ray: str | None = N
         return out / "recordings" / f"{cell_name(norm_key(c))}.rrd" if matches(c, rec_f) and rec_f else None
 
     by_key = {norm_key(c): c for c in todo}
+    ran_on: dict[str, str] = {}    # cell name -> the node that ran it
+    ray_nodes: list[str] = []
     bar = tqdm(total=len(todo), desc=f"sweep {g.name}", unit="cell", disable=not progress)
     try:
         if transport == "zenoh":
@@ -501,16 +534,18 @@ def sweep(grid: str | Path | Grid, out: Path, jobs: int = 2, ray: str | None = N
                     prep.methods[c["method"]], int(c["seed"]), record=record_path(c))
                 row, _ = rows_of(c, r)
                 store.append(row, [])
+                ran_on[cell_name(norm_key(c))] = f"local:{socket.gethostname()}"
                 bar.update(1)
         else:
             tasks = [RunTask(str(scen_path), tuple(base_ov + network_overrides(
                 c["topology"], c["delay_ms"], c["jitter_ms"], c["loss"])), prep.methods[c["method"]],
                 seed=int(c["seed"]), key=norm_key(c),
                 record=str(record_path(c)) if record_path(c) else None) for c in todo]
-            results = ray_map(ray, tasks) if ray is not None else map_tasks(run_task, tasks, jobs)
+            results = ray_map(ray, tasks, ray_nodes) if ray is not None else map_tasks(run_here, tasks, jobs)
             for r in results:
                 row, errors = rows_of(by_key[tuple(r["key"])], r)
                 store.append(row, errors)
+                ran_on[cell_name(norm_key(by_key[tuple(r["key"])]))] = r.get("node", "?")
                 bar.update(1)
     finally:
         bar.close()
@@ -526,6 +561,7 @@ def sweep(grid: str | Path | Grid, out: Path, jobs: int = 2, ray: str | None = N
             "methods_run": [m for m in g.methods if m in prep.methods],
             "methods": {m: asdict(s) for m, s in prep.methods.items()}, "tuned": prep.details,
             "notes": notes, "cells_run": len(todo), "cells_skipped_done": len(cells) - len(todo),
+            "nodes": dict(sorted(ran_on.items())), "ray_nodes": ray_nodes,
             "wall_s": wall, "cpu_s": cpu, "plots": [p.name for p in plots], "versions": versions()}
     write_json_atomic(out / "meta.json", meta)
     say(f"sweep {g.name}: {len(todo)} cell(s) run, {len(cells) - len(todo)} already done; "
