@@ -64,10 +64,12 @@ class Row:
     p99_ms: float
     max_ms: float
     where: str = "real"     # real (processes on namespace hosts) | in-process
+    setting: str = ""       # the model setting beyond loss and link, e.g. "rto_s = 0.19"
 
     def cells(self) -> list[str]:
         what = (f"kernel: {self.loss_setting * 100:g} % of packets" if self.impairment == "kernel"
-                else f"model: loss = {self.loss_setting:g}, link = \"{self.link}\"")
+                else f"model: loss = {self.loss_setting:g}, link = \"{self.link}\""
+                + (f", {self.setting}" if self.setting else ""))
         return [self.link.upper(), what, self.where, str(self.messages),
                 f"{self.message_loss * 100:.1f} %", f"{self.p50_ms:.2f}", f"{self.p99_ms:.1f}",
                 f"{self.max_ms:.1f}"]
@@ -173,7 +175,8 @@ def model_row(link: str, loss: float, *, messages: int = 1_000_000, seed: int = 
     head = head[~np.isnan(head)] * 1e3
     return Row(link, "model", float(loss), messages, 1.0 - got.size / messages,
                float(np.percentile(got, 50)), float(np.percentile(got, 99)),
-               float(head.max()) if head.size else 0.0, where="in-process")
+               float(head.max()) if head.size else 0.0, where="in-process",
+               setting=", ".join(f"{k} = {v:g}" for k, v in setting.items()))
 
 
 def fit_rto(measured: Row, *, messages: int = 200_000) -> float:

@@ -689,3 +689,22 @@ def test_only_the_master_puts_setpoints_and_only_the_tuner_gains(secure_router) 
         assert put_as("tuner", keys.setpoint, user="master", password=pw) == (False, [])
         assert put_as("master", keys.setpoint) == (True, ["master"] * 20)
         assert put_as("tuner", keys.gains) == (True, ["tuner"] * 20)
+
+
+def _compose_v1() -> str | None:
+    exe = os.environ.get("CATHLAB_TEST_COMPOSE_V1") or shutil.which("docker-compose")
+    if not exe:
+        return None
+    r = subprocess.run([exe, "version", "--short"], capture_output=True, text=True, timeout=60)
+    return exe if r.returncode == 0 and r.stdout.startswith("1.") else None
+
+
+@pytest.mark.skipif(_compose_v1() is None, reason="no docker-compose 1.x (.ci/run installs 1.29.2)")
+def test_docker_compose_1_29_reads_every_profile(tmp_path: Path) -> None:
+    """The Compose v1 still on many hosts (Debian's 20.10 era) validates and interpolates every
+    combination of the files: no top-level `name`, no `start_interval`, nothing it lacks."""
+    env = {**os.environ, "CATHLAB_CERTS": str(tmp_path)}
+    for extra in ([], ["-f", "compose.secure.yaml"], ["-f", "compose.rt.yaml"]):
+        r = subprocess.run([_compose_v1(), "-p", "cathlab", "-f", "compose.yaml", *extra, "config", "-q"],
+                           capture_output=True, text=True, timeout=60, cwd=ROOT, env=env)
+        assert r.returncode == 0, (extra, r.stderr)
