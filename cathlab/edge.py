@@ -104,11 +104,16 @@ def check_probability(flag: str, value: float | None) -> float | None:
 
 
 def check_policy(tuner: str | None, policy: Path | None) -> Path | None:
-    """``--tuner drl`` needs ``--policy FILE``, and the file must be a valid policy (it is
-    loaded here, so a bad one is refused before any process starts)."""
+    """``--tuner drl`` runs ``--policy FILE``, by default the shipped policy
+    (:data:`cathlab.tuners.SHIPPED_POLICY`); the file must be a valid policy (it is loaded
+    here, so a bad one is refused before any process starts)."""
     if tuner == "drl" and policy is None:
-        raise UsageError("--tuner drl needs --policy FILE (e.g. --policy policies/paper-drl.pt; "
-                         "make one with cathlab train)")
+        from cathlab.tuners import SHIPPED_POLICY
+
+        if not SHIPPED_POLICY.is_file():
+            raise UsageError("--tuner drl needs --policy FILE (the shipped policies/paper-drl.pt "
+                             "is not there; make one with cathlab train)")
+        policy = SHIPPED_POLICY
     if policy is None:
         return None
     if not Path(policy).is_file():

@@ -102,7 +102,6 @@ BAD = [
     (["rnu", "paper"], "'rnu' is not a cathlab command; did you mean 'run'?"),
     (["demo", "--loss", "1.5"], "--loss 1.5: expected a probability in [0, 1]"),
     (["demo", "--delay-ms", "-10"], "--delay-ms -10.0: expected a finite time >= 0 ms"),
-    (["demo", "--tuner", "drl"], "--tuner drl needs --policy FILE"),
     (["demo", "--tuner", "drl", "--policy", "{corrupt_pt}"], "unreadable (truncated or corrupt?)"),
     (["demo", "--web", "--viewer", "rerun+http://127.0.0.1:1/proxy"], "--web and --viewer"),
     (["echo", "state", "--domain", "a/b"], "--domain 'a/b': expected 1..64 characters"),
