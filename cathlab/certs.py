@@ -212,14 +212,8 @@ def generate(out: Path | str, *, roles: Sequence[str] = ROLES, router_dns: Seque
 
 
 def main_certs(out: str, *, force: bool = False, dns: Sequence[str] = (), ips: Sequence[str] = ()) -> str:
-    """What ``cathlab certs`` prints after :func:`generate`; a folder that cannot be written is
-    a :class:`CertsError` naming it (e.g. a container user without write access to a mount)."""
-    try:
-        d = generate(out, router_dns=(*ROUTER_DNS, *dns), router_ips=(*ROUTER_IPS, *ips), force=force)
-    except OSError as exc:
-        raise CertsError(f"cannot write {exc.filename or out}: {exc.strerror or exc} (as uid "
-                         f"{os.getuid()}; in a container, run it as your user: docker run "
-                         "--user \"$(id -u):$(id -g)\" ...)") from None
+    """What ``cathlab certs`` prints after :func:`generate`."""
+    d = generate(out, router_dns=(*ROUTER_DNS, *dns), router_ips=(*ROUTER_IPS, *ips), force=force)
     lines = [f"wrote {d}/: ca/ (keep ca-key.pem offline), router/, " + ", ".join(f"{r}/" for r in ROLES),
              f"router name(s): {', '.join((*ROUTER_DNS, *dns, *ROUTER_IPS, *ips))}",
              f"start the router with: cathlab router --listen tls/127.0.0.1:7447 --secure {d}/router",

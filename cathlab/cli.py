@@ -374,8 +374,11 @@ def cmd_certs(args: argparse.Namespace) -> int:
         raise ScenarioError(str(exc)) from None
     except OSError as exc:  # e.g. certs /proc/nope: a folder that cannot be made or written
         where = exc.filename or args.dir
+        # In a container as the image's user, the mounted folder is someone else's.
+        hint = (f"; run it as the folder's owner (uid {os.getuid()} here), in a container with "
+                "docker run --user \"$(id -u):$(id -g)\"" if isinstance(exc, PermissionError) else "")
         raise UsageError(f"certs DIR {args.dir!r}: cannot write {str(where)!r} "
-                         f"({exc.strerror or exc})") from None
+                         f"({exc.strerror or exc}){hint}") from None
     return 0
 
 

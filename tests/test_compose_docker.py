@@ -215,7 +215,13 @@ def test_secure_compose_demo_for_real(images, tmp_path: Path) -> None:
 
 
 def test_a_key_the_container_user_cannot_read_is_one_line_not_a_traceback(images, tmp_path: Path) -> None:
-    """The secure router run as a uid that does not own the 0600 keys: one line naming the fix."""
+    """The image's user (uid 1000) writing certificates into a root-owned folder, and the secure
+    router run as a uid that does not own the 0600 keys: one line each, naming the fix."""
+    os.chmod(tmp_path, 0o755)
+    r = subprocess.run(["docker", "run", "--rm", "-v", f"{tmp_path}:/work", "-w", "/work", "cathlab:local",
+                        "certs", "certs/"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "Permission denied" in r.stderr and 'docker run --user "$(id -u):$(id -g)"' in r.stderr, r.stderr
     subprocess.run(["docker", "run", "--rm", "--user", "0:0", "-v", f"{tmp_path}:/work", "-w", "/work",
                     "cathlab:local", "certs", "certs/"], capture_output=True, text=True, timeout=120, check=True)
     r = subprocess.run(["docker", "run", "--rm", "--user", "1000:1000", "--network", "none", "-v",
