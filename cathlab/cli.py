@@ -150,6 +150,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     check_duration(args.duration)
     scenario = _load(args)  # validate before starting anything
     check_demo_flags(args, args.tuner or scenario.tuner.name)
+    from cathlab.hosts import check_hosts_flags
+
+    check_hosts_flags(args.hosts, args.viewer, args.web)
     net, _ = from_args(args)
     net.apply(scenario, "slave")  # the slave's view of the network flags
     web = None
@@ -187,7 +190,7 @@ def _demo_processes(args: argparse.Namespace, scenario: Scenario, stop, web) -> 
     from cathlab.hosts import hosts_context
 
     with tempfile.TemporaryDirectory(prefix="cathlab-demo-") as tmp, \
-            hosts_context(args.hosts, args.viewer) as placement:
+            hosts_context(args.hosts) as placement:
         tuner_args = ["--policy", str(args.policy)] if args.policy else []
         results = run_demo(str(resolve_scenario(args.scenario)), overrides=args.set or [],
                            net_args=net_args, tuner=args.tuner, tuner_args=tuner_args,

@@ -350,16 +350,19 @@ class demo_hosts:  # noqa: N801 (a context manager used like a function)
         self.hosts.close()
 
 
-def hosts_context(wanted: bool, viewer: str | None = None):
-    """``demo_hosts()`` if ``wanted`` else a context giving ``None`` (the demo on loopback).
-    A live ``viewer`` URL cannot be reached from the hosts: that is bad input (ScenarioError)."""
+def check_hosts_flags(hosts: bool, viewer: str | None, web: bool) -> None:
+    """``--hosts`` with ``--viewer`` or ``--web`` is bad input (UsageError), caught before
+    anything starts: the hosts have their own network and cannot reach a viewer here."""
+    if hosts and (viewer or web):
+        from cathlab.errors import UsageError
+
+        flag = "--web" if web else f"--viewer {viewer}"
+        raise UsageError(f"{flag} with --hosts: the hosts have their own network and cannot reach "
+                         "a viewer here; use --record FILE.rrd and open it afterwards")
+
+
+def hosts_context(wanted: bool):
+    """``demo_hosts()`` if ``wanted`` else a context giving ``None`` (the demo on loopback)."""
     import contextlib
 
-    if not wanted:
-        return contextlib.nullcontext(None)
-    if viewer:
-        from cathlab.scenario import ScenarioError
-
-        raise ScenarioError(f"--viewer {viewer} with --hosts: the hosts have their own network and "
-                            "cannot reach it; use --record FILE.rrd instead")
-    return demo_hosts()
+    return demo_hosts() if wanted else contextlib.nullcontext(None)

@@ -227,4 +227,4 @@ def test_demo_on_separate_hosts() -> None:
     bad = subprocess.run([PY, "-m", "cathlab", "demo", "--hosts", "--viewer", "rerun+http://127.0.0.1:9876/proxy"],
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
-    assert "--viewer" in bad.stderr and "--record" in bad.stderr
+    assert "--viewer" in bad.stderr and "--record" in bad.stderr and not bad.stdout  # nothing started
