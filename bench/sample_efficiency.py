@@ -273,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
               + f"   {np.mean([r['wall_s'] for r in rs]):6.0f} s")
     if "drl" in table and "sac" in table:
         b = str(args.budgets[-1])
-        print(f"ratio ours/SAC (IQM score at {b} steps) {table['drl'][b][0] / max(table['sac'][b][0], 1e-12):.2f}")
+        ratio = table["drl"][b][0] / max(table["sac"][b][0], 1e-12)
+        print(f"ratio ours/SAC (IQM score at {b} steps) {ratio:.2f}")
     if args.json:
         args.json.write_text(json.dumps({"budgets": args.budgets, "seeds": args.seeds,
                                          "timing": {"raw_s": raw, "ours_s": ours},
