@@ -36,6 +36,9 @@ from tuner.files import atomic_write
 
 GAINS_FORMAT = 1
 TUNED_DIR = Path("tuned")
+#: The policy ``drl`` uses when none is given: the one shipped beside the code (trained on the
+#: paper scenario, ``cathlab train``), so ``--tuner drl`` works out of the box, in the image too.
+SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "policies" / "paper-drl.pt"
 
 
 class TunedGains(FixedTuner):
@@ -177,9 +180,9 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
                 progress: Callable[[int, int, float], object] | None = None) -> Tuner:
     """The tuner ``name`` set up for ``scenario``.
 
-    ``zn`` and ``optimal`` use a saved gains file (``gains_file``, else the default
-    ``tuned/<scenario>.<tuner>.json`` if present), else they tune now (``progress``: as
-    :func:`tune`'s).
+    ``drl`` runs ``policy``, by default :data:`SHIPPED_POLICY`. ``zn`` and ``optimal`` use a
+    saved gains file (``gains_file``, else the default ``tuned/<scenario>.<tuner>.json`` if
+    present), else they tune now (``progress``: as :func:`tune`'s).
     """
     if name not in known_tuners():
         raise ScenarioError(f"tuner {name!r} is not known: expected one of {', '.join(known_tuners())}")
@@ -193,8 +196,10 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
         from tuner.drl.tuner import DrlTuner
 
         if policy is None:
-            raise ScenarioError("tuner 'drl' needs a policy file: --policy FILE (e.g. "
-                                "policies/paper-drl.pt)")
+            if not SHIPPED_POLICY.is_file():
+                raise ScenarioError("tuner 'drl' needs a policy file: --policy FILE (the shipped "
+                                    f"{SHIPPED_POLICY} is not there)")
+            policy = SHIPPED_POLICY
         kw = {"online": online}
         if online and checkpoint is not None:
             kw.update(checkpoint_every=10, checkpoint_path=checkpoint)

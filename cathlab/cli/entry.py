@@ -15,6 +15,7 @@ import sys
 from typing import NoReturn
 
 from cathlab.errors import Interrupted, UsageError
+from cathlab.hosts import HostsError
 from cathlab.scenario import ScenarioError
 from master import SetpointError
 from net.bus import BusConnectError
@@ -99,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     except Interrupted as exc:
         print(f"cathlab: {exc}", file=sys.stderr)
         return 128 + exc.signum
+    except HostsError as exc:  # `demo --hosts` where namespaces cannot be made
+        print(f"cathlab: error: {exc}", file=sys.stderr)
+        return 1
     except BusConnectError as exc:  # a dead or missing router / peer: not a usage error
         print(f"cathlab: error: {exc}", file=sys.stderr)
         return 1

@@ -168,6 +168,23 @@ def run_recording_plot(mod: ModuleType, options: dict[str, Any]) -> int:
     return 0
 
 
+def add_links(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--loss", type=float, help="packet / message loss (default 0.05)")
+    p.add_argument("--tcp-duration", type=float, help="TCP kernel run, s (default 180.0)")
+    p.add_argument("--udp-duration", type=float, help="each UDP run, s (default 60.0)")
+    p.add_argument("--json", action="store_true", help="one JSON object per row instead")
+
+
+def run_links(mod: ModuleType, options: dict[str, Any]) -> int:
+    import json
+    from dataclasses import asdict
+
+    as_json = options.pop("json", False)
+    rows = mod.links(**options)
+    print("\n".join(json.dumps(asdict(r)) for r in rows) if as_json else mod.markdown(rows))
+    return 0
+
+
 # -- the table ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Experiment:
@@ -204,6 +221,9 @@ EXPERIMENTS: dict[str, Experiment] = {
     "recording-plot": Experiment(
         "recording_plot", "picture", "a picture of a Rerun recording: the viewer's screenshot, or a "
         "matplotlib fallback (docs/img/rerun_demo.png)", add_recording_plot, run_recording_plot),
+    "links": Experiment(
+        "links", "links", "kernel packet loss on Zenoh TCP and UDP links between network hosts "
+        "against the channel model (root)", add_links, run_links),
 }
 
 #: Errors an experiment raises for bad input (a grid, a method, a folder without outputs): one
