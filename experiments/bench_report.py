@@ -37,6 +37,8 @@ from experiments.conditions import FAMILIES, FAMILY_OF
 
 #: The goal of issue 14: IQM <= ZN's and <= this many times the oracle's.
 ORACLE_FACTOR = 1.5
+#: The tuned (not learned) methods: one run per evaluation seed, training seed 0.
+FIXED = ("fixed", "zn", "fuzzy", "oracle")
 BOOTSTRAP_REPS = 2000
 
 
@@ -199,6 +201,128 @@ def table_md(rows: list[dict[str, Any]]) -> str:
                          f"{worst['condition']}: {ratio:.2f} x the goal"
                          f"{'' if worst['stable'] else ', unstable run(s)'} |")
     return "\n".join(lines) + "\n"
+
+
+def seed_table(rows: list[dict[str, Any]], against: str = "zn") -> list[dict[str, Any]]:
+    """Per learned method and training seed (one policy): over the suite's conditions, the
+    geometric mean of its error over ``against``'s (< 1 beats it; each condition's error the
+    mean over evaluation seeds), the conditions it beats, whether every run was stable, and
+    the worst max error."""
+    by = _by(rows)
+    learned = sorted({r["method"] for r in rows} - set(FIXED))
+    out = []
+    for m in learned:
+        seeds = sorted({r["train_seed"] for r in rows if r["method"] == m}, key=int)
+        for ts in seeds:
+            logs, wins, n, stable, worst = [], 0, 0, True, 0.0
+            for cells in by.values():
+                runs = [r for r in cells.get(m, []) if r["train_seed"] == ts]
+                base = [_f(r, "final_error_mm") for r in cells.get(against, [])]
+                if not runs or not base:
+                    continue
+                e = float(np.mean([_f(r, "final_error_mm") for r in runs]))
+                b = float(np.mean(base))
+                n += 1
+                wins += e <= b
+                logs.append(math.log(max(e, 1e-9) / max(b, 1e-9)))
+                stable &= not any(r["unstable"] in ("1", "True", True) for r in runs)
+                worst = max(worst, max(_f(r, "max_error_mm") for r in runs))
+            if n:
+                out.append({"method": m, "train_seed": int(ts), "conditions": n, "wins": wins,
+                            "geo_ratio": math.exp(float(np.mean(logs))), "stable": stable,
+                            "max_error_mm": worst})
+    return out
+
+
+def paired(rows: list[dict[str, Any]], method: str, against: str = "zn",
+           seed: int = 0) -> dict[str, Any] | None:
+    """``method`` against ``against``, paired across conditions x training seeds (each pair a
+    condition and one policy, its error the mean over evaluation seeds; never setpoints):
+    geometric-mean ratio with a 95 % bootstrap CI over the pairs, the Wilcoxon signed-rank
+    test of the log ratios, and the wins. ``None`` without pairs."""
+    from scipy.stats import wilcoxon
+
+    by = _by(rows)
+    logs = []
+    for cells in by.values():
+        base = [_f(r, "final_error_mm") for r in cells.get(against, [])]
+        if not base:
+            continue
+        b = float(np.mean(base))
+        per: dict[str, list[float]] = defaultdict(list)
+        for r in cells.get(method, []):
+            per[r["train_seed"]].append(_f(r, "final_error_mm"))
+        logs += [math.log(max(float(np.mean(v)), 1e-9) / max(b, 1e-9)) for v in per.values()]
+    if not logs:
+        return None
+    d = np.array(logs)
+    rng = np.random.default_rng(seed)
+    boots = np.exp(rng.choice(d, (BOOTSTRAP_REPS, d.size)).mean(axis=1))
+    p = float(wilcoxon(d).pvalue) if d.size >= 6 and np.any(d != 0) else math.nan
+    return {"method": method, "against": against, "pairs": int(d.size),
+            "geo_ratio": math.exp(float(d.mean())), "ci": (float(np.percentile(boots, 2.5)),
+                                                           float(np.percentile(boots, 97.5))),
+            "wilcoxon_p": p, "wins": int(np.sum(d <= 0))}
+
+
+def report_lines(folder: Path, rel: str) -> list[str]:
+    """The benchmark's section of ``cathlab report``: every verdict recomputed from
+    ``folder/results.csv``."""
+    import csv
+
+    with (Path(folder) / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    lines = [f"## Adaptive DRL-PID benchmark ({rel})", "",
+             "Recomputed from its results.csv. Per family: IQM error <= re-autotuned ZN and <= "
+             f"{ORACLE_FACTOR:g} x the per-condition oracle on every condition, every run stable "
+             "(max error < 2 mm).", "", "| method | family | verdict | conditions (IQM mm vs ZN, "
+             "oracle) |", "|---|---|---|---|"]
+    for m, fams in verdicts(rows).items():
+        if m in FIXED:
+            continue
+        for fam, d in fams.items():
+            cells = "; ".join(f"{ch['condition']} {_fmt(ch['iqm_mm'])} vs {_fmt(ch['zn_mm'])}, "
+                              f"{_fmt(ch['oracle_mm'])}{'' if ch['stable'] else ' UNSTABLE'}"
+                              for ch in d["conditions"])
+            lines.append(f"| {m} | {fam} | **{'met' if d['meets'] else 'missed'}** | {cells} |")
+    lines += ["", "Paired across conditions x training seeds (one pair per condition and policy; "
+              "its error the mean over evaluation seeds): geometric-mean error ratio [95 % "
+              "bootstrap CI], Wilcoxon signed-rank p, wins.", "",
+              "| method | against | pairs | ratio | 95 % CI | p | wins |",
+              "|---|---|---|---|---|---|---|"]
+    learned = sorted({r["method"] for r in rows} - set(FIXED))
+    for m in learned:
+        for against in ("zn", "fuzzy", "oracle"):
+            pr = paired(rows, m, against)
+            if pr:
+                lines.append(f"| {m} | {against} | {pr['pairs']} | {pr['geo_ratio']:.3f} | "
+                             f"[{pr['ci'][0]:.3f}, {pr['ci'][1]:.3f}] | {pr['wilcoxon_p']:.2g} | "
+                             f"{pr['wins']}/{pr['pairs']} |")
+    lines += ["", "Per training seed, over the suite's conditions: geometric-mean error ratio to "
+              "ZN, conditions won, stability.", "",
+              "| method | training seed | ratio to ZN | wins | stable everywhere | worst max error "
+              "(mm) |", "|---|---|---|---|---|---|"]
+    for r in seed_table(rows):
+        lines.append(f"| {r['method']} | {r['train_seed']} | {r['geo_ratio']:.3f} | "
+                     f"{r['wins']}/{r['conditions']} | {'yes' if r['stable'] else '**no**'} | "
+                     f"{r['max_error_mm']:.3f} |")
+    return lines
+
+
+def find_benchmarks(root: Path) -> list[Path]:
+    """Benchmark output folders under ``root`` (2 levels deep): a results.csv with a
+    ``family`` and a ``train_seed`` column."""
+    folders = [root, *sorted(p for p in root.glob("*") if p.is_dir()),
+               *sorted(p for p in root.glob("*/*") if p.is_dir())]
+    out = []
+    for f in folders:
+        res = f / "results.csv"
+        if res.is_file():
+            with res.open() as fh:
+                header = fh.readline().strip().split(",")
+            if "family" in header and "train_seed" in header:
+                out.append(f)
+    return out
 
 
 def profiles_png(rows: list[dict[str, Any]], path: Path) -> Path:

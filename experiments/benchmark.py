@@ -285,5 +285,43 @@ def benchmark(base: Any, out: Path, *, suite: str | Suite = "full", jobs: int = 
                      methods=tuple(methods), jobs=jobs, ray=ray, say=say).run()
 
 
-__all__ = ["SUITES", "Benchmark", "Suite", "Task", "benchmark", "find_policies", "run_task",
-           "tune_task"]
+#: Policy files per learned method: ``<prefix>-s<seed>.pt`` in the policies folder.
+POLICY_PREFIXES = {"drl": "adaptive-drl", "drl-paper": "adaptive-paper"}
+
+
+def run_benchmark(*, suite: str = "full", out: Path = Path("results/benchmark"), jobs: int = 2,
+                  ray: str | None = None, scenario: str = "adaptive",
+                  policies: Path = Path("policies"), methods: Sequence[str] | None = None,
+                  say: Callable[[str], None] = print) -> Path:
+    """``cathlab benchmark``: ``scenario`` (file or shipped name) on ``suite``, the fixed
+    methods plus every policy file of :data:`POLICY_PREFIXES` found in ``policies``; returns
+    the path of ``table.md``. Raises ``ValueError`` naming a bad suite or method."""
+    from cathlab.scenario import load_scenario, resolve_scenario
+
+    if suite not in SUITES:
+        raise ValueError(f"--suite {suite!r}: expected one of {', '.join(SUITES)}")
+    known = (*FIXED_METHODS, *POLICY_PREFIXES)
+    chosen = tuple(methods) if methods else known
+    bad = [m for m in chosen if m not in known]
+    if bad:
+        raise ValueError(f"method {bad[0]!r}: expected one of {', '.join(known)}")
+    found = {m: find_policies(Path(policies), POLICY_PREFIXES[m]) for m in POLICY_PREFIXES
+             if m in chosen}
+    for m, files in found.items():
+        say(f"{m}: {len(files)} policy file(s) {POLICY_PREFIXES[m]}-s*.pt in {policies}"
+            + ("" if files else " (none: skipped)"))
+    return benchmark(load_scenario(resolve_scenario(scenario)), Path(out), suite=suite,
+                     jobs=jobs, ray=ray, policies={m: f for m, f in found.items() if f},
+                     methods=[m for m in chosen if m in FIXED_METHODS], say=say)
+
+
+__all__ = ["POLICY_PREFIXES", "SUITES", "Benchmark", "Suite", "Task", "benchmark", "find_policies",
+           "run_benchmark", "run_task", "tune_task"]
+
+
+if __name__ == "__main__":  # ``python -m experiments.benchmark``: a shim onto the command line
+    import sys
+
+    from cathlab.cli import main as cathlab_main
+
+    sys.exit(cathlab_main(["benchmark", *sys.argv[1:]]))

@@ -489,9 +489,17 @@ def report(dir: Path) -> Path:
     if not root.is_dir():
         raise ValueError(f"report: {root} is not a folder")
     repro, sweeps = find_outputs(root)
+    from experiments.bench_report import find_benchmarks, report_lines
+
+    benches = find_benchmarks(root)
+    if repro is None and not sweeps and not benches:
+        raise ValueError(f"report: no reproduce, sweep or benchmark output under {root} "
+                         "(expected a folder with meta.json and results.csv)")
+    bench = [line for b in benches for line in ["", *report_lines(b, _rel(root, b))]]
     if repro is None and not sweeps:
-        raise ValueError(f"report: no reproduce or sweep output under {root} (expected a folder "
-                         "with meta.json and results.csv)")
+        path = root / "report.md"
+        path.write_text("\n".join(["# cathlab: the adaptive DRL-PID benchmark", *bench]) + "\n")
+        return path
     v1, l1 = claim1(root, repro)
     v2, l2 = claim2(root, repro)
     v3, l3 = claim3(root, sweeps)
@@ -507,7 +515,7 @@ def report(dir: Path) -> Path:
              f"{bold(v1)} |",
              f"| (2) training converges in 20 episodes | {v2_cell} |",
              f"| (3) DRL stays good under communication issues where classical methods fail | {bold(v3)} |",
-             "", *l1, "", *l2, "", *l3, "", *transport_check(root, sweeps)]
+             "", *l1, "", *l2, "", *l3, "", *transport_check(root, sweeps), *bench]
     path = root / "report.md"
     path.write_text("\n".join(lines).rstrip() + "\n")
     return path

@@ -412,7 +412,7 @@ def test_sweep_intervals_never_go_below_zero_and_topologies_share_a_scale() -> N
 
 def test_report_without_outputs_fails_clearly(tmp_path: Path, capsys) -> None:
     assert cathlab_main(["report", str(tmp_path)]) == 2
-    assert "no reproduce or sweep output" in capsys.readouterr().err
+    assert "no reproduce, sweep or benchmark output" in capsys.readouterr().err
 
 
 def test_robustness_tiny(tmp_path):

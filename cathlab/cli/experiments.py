@@ -168,6 +168,30 @@ def run_recording_plot(mod: ModuleType, options: dict[str, Any]) -> int:
     return 0
 
 
+def add_benchmark(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--suite", choices=("small", "full"),
+                   help="condition suite (experiments/conditions.py; default full)")
+    p.add_argument("--out", type=Path, help="output folder (default results/benchmark)")
+    p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
+    p.add_argument("--ray", metavar="ADDRESS",
+                   help="run the cells on a Ray cluster ('local' starts one here)")
+    p.add_argument("--scenario", help="base scenario, file or shipped name (default adaptive)")
+    p.add_argument("--policies", type=Path, metavar="DIR",
+                   help="folder of the policy files adaptive-drl-s<k>.pt and adaptive-paper-s<k>.pt "
+                   "(default policies)")
+    p.add_argument("--methods", type=_csv, metavar="M[,M]",
+                   help="comma-separated subset of fixed,zn,fuzzy,oracle,drl,drl-paper (default: all)")
+
+
+def run_benchmark(mod: ModuleType, options: dict[str, Any]) -> int:
+    _out_dir("--out", options)
+    table = mod.run_benchmark(**options)
+    print(table.read_text(), end="")
+    print(f"wrote {table.parent}/results.csv, tuned.csv, table.md, profiles.png, meta.json "
+          f"(verdicts: cathlab report {table.parent})")
+    return 0
+
+
 def add_links(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss", type=float, help="packet / message loss (default 0.05)")
     p.add_argument("--tcp-duration", type=float, help="TCP kernel run, s (default 180.0)")
@@ -221,6 +245,10 @@ EXPERIMENTS: dict[str, Experiment] = {
     "recording-plot": Experiment(
         "recording_plot", "picture", "a picture of a Rerun recording: the viewer's screenshot, or a "
         "matplotlib fallback (docs/img/rerun_demo.png)", add_recording_plot, run_recording_plot),
+    "benchmark": Experiment(
+        "benchmark", "run_benchmark", "every tuner on every condition of a suite, 5 training "
+        "seeds per learned method, IQM and CIs (issue 14); parallel, resumable",
+        add_benchmark, run_benchmark),
     "links": Experiment(
         "links", "links", "kernel packet loss on Zenoh TCP and UDP links between network hosts "
         "against the channel model (root)", add_links, run_links),

@@ -1,0 +1,87 @@
+"""The benchmark's statistics (experiments/bench_report.py) and its command (cathlab benchmark,
+cathlab report): verdicts at the training-seed level, pairs across conditions x training seeds
+(never setpoints), and a small suite run end to end."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import pytest
+
+from experiments.bench_report import paired, report_lines, seed_table, verdicts
+
+FIELDS = ("condition", "family", "method", "train_seed", "eval_seed", "final_error_mm",
+          "max_error_mm", "unstable", "kp", "ki", "kd")
+
+
+def _rows(drl: dict[tuple[str, int], float], *, unstable: tuple = ()) -> list[dict[str, str]]:
+    """zn 0.01 and oracle 0.002 on two conditions x two eval seeds; drl per (condition, seed)."""
+    rows = []
+    fam = {"nominal": "nominal", "mass_x2": "plant"}
+    for cond in fam:
+        for es in (1, 2):
+            for m, e in (("zn", 0.01), ("oracle", 0.002), ("fuzzy", 0.02)):
+                rows.append(dict(condition=cond, family=fam[cond], method=m, train_seed="0",
+                                 eval_seed=str(es), final_error_mm=str(e), max_error_mm="0.1",
+                                 unstable="0", kp="1", ki="1", kd="1"))
+            for (c, ts), e in drl.items():
+                if c == cond:
+                    bad = (c, ts) in unstable
+                    rows.append(dict(condition=cond, family=fam[cond], method="drl",
+                                     train_seed=str(ts), eval_seed=str(es), final_error_mm=str(e),
+                                     max_error_mm="3.0" if bad else "0.1",
+                                     unstable="1" if bad else "0", kp="1", ki="1", kd="1"))
+    return rows
+
+
+def test_verdicts_need_every_condition_and_every_run_stable():
+    good = {(c, ts): 0.0025 for c in ("nominal", "mass_x2") for ts in range(5)}
+    v = verdicts(_rows(good))
+    assert v["drl"]["nominal"]["meets"] and v["drl"]["plant"]["meets"]
+    # one seed unstable on mass_x2: the plant family is missed, nominal still met
+    v = verdicts(_rows(good, unstable=(("mass_x2", 3),)))
+    assert v["drl"]["nominal"]["meets"] and not v["drl"]["plant"]["meets"]
+    # better than ZN but above 1.5 x the oracle: missed
+    v = verdicts(_rows({(c, ts): 0.004 for c in ("nominal", "mass_x2") for ts in range(5)}))
+    assert not v["drl"]["nominal"]["meets"]
+
+
+def test_pairs_are_conditions_by_training_seeds_not_runs():
+    drl = {(c, ts): 0.005 * (ts + 1) for c in ("nominal", "mass_x2") for ts in range(5)}
+    pr = paired(_rows(drl), "drl", "zn")
+    assert pr["pairs"] == 10  # 2 conditions x 5 seeds (each the mean over 2 eval seeds)
+    assert pr["wins"] == 4    # seeds 0 and 1 (0.005, 0.010 <= 0.01) on both conditions
+    ratios = [0.5 * (ts + 1) for ts in range(5)]
+    assert pr["geo_ratio"] == pytest.approx(math.exp(sum(map(math.log, ratios)) / 5))
+    lo, hi = pr["ci"]
+    assert lo < pr["geo_ratio"] < hi
+    assert 0 < pr["wilcoxon_p"] <= 1
+
+
+def test_seed_table_names_each_policy_and_its_stability():
+    drl = {(c, ts): 0.005 for c in ("nominal", "mass_x2") for ts in range(3)}
+    table = seed_table(_rows(drl, unstable=(("nominal", 2),)))
+    assert [(r["train_seed"], r["stable"]) for r in table] == [(0, True), (1, True), (2, False)]
+    assert all(r["wins"] == 2 and r["geo_ratio"] == pytest.approx(0.5) for r in table)
+    assert table[2]["max_error_mm"] == 3.0
+
+
+def test_report_recomputes_the_verdicts_from_the_csv(tmp_path: Path):
+    from cathlab.cli import main as cathlab_main
+
+    out = tmp_path / "bench"
+    out.mkdir()
+    rows = _rows({(c, ts): 0.0025 for c in ("nominal", "mass_x2") for ts in range(5)},
+                 unstable=(("mass_x2", 4),))
+    with (out / "results.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+    assert cathlab_main(["report", str(tmp_path)]) == 0
+    text = (tmp_path / "report.md").read_text()
+    assert "| drl | nominal | **met** |" in text
+    assert "| drl | plant | **missed** |" in text and "UNSTABLE" in text
+    assert "| drl | 4 | " in text and "| **no** |" in text
+    assert report_lines(out, "bench")[0] == "## Adaptive DRL-PID benchmark (bench)"
