@@ -117,3 +117,21 @@ def test_env_with_shield_steps_from_where_the_trip_left_the_gains():
     _, _, _, _, info = env.step(0)  # "keep" now keeps the backed-off gains
     assert np.allclose(info["commanded_gains"].as_tuple(), applied.as_tuple())
     assert env.stack.slave.stats["gains_rejected"] == 0
+
+
+class Insistent(Shielded):
+    """Commands the same (diverging) gains at every decision, as a policy that prefers them."""
+
+    def update(self, obs):  # noqa: ANN001, ANN201
+        return {"axial": self._gains["axial"]}
+
+
+def test_after_a_trip_later_commands_stay_under_the_ceiling():
+    s = _delayed_loop(count=20)
+    shield = Shield(ShieldConfig(), BOUNDS)
+    run = run_lockstep(s, tuner=Insistent(HIGH, shield, s.controller.rotation), seed=1)
+    assert shield.trips >= 1 and shield.ceiling is not None
+    assert run.metrics.max_error_mm < 1.2, run.metrics.max_error_mm
+    later = [g["axial"] for _, g in run.gains_log[1:]]  # every change after the start
+    assert later and all(g.kp <= 0.5 * HIGH.kp + 1e-12 and g.kd <= 0.5 * HIGH.kd + 1e-12
+                         for g in later), later

@@ -204,6 +204,13 @@ class TunerNode:
             self.decisions += 1
             new = self.tuner.update(obs)
             self._log(now, obs.errors_mm)
+            if new and self.shield is not None and "axial" in new:
+                capped = self.shield.limit(new["axial"])
+                if capped != new["axial"]:  # under the ceiling a trip left
+                    new = {**new, "axial": capped}
+                    notify = getattr(self.tuner, "shielded", None)
+                    if notify is not None:
+                        notify(capped)
             if new and self.shield is not None and any(
                     self.gains.get(k) != g for k, g in new.items()):
                 self.shield.hold(now)

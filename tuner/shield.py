@@ -15,6 +15,10 @@ three, clipped into the bounds; lowering the loop gain is what restores the phas
 delayed loop), takes the tripping peak as the one to beat (another trip needs the oscillation to
 grow again) and stays quiet for ``holdoff_s`` while the new gains cross the link.
 
+**Ceiling.** A trip also caps every later command of the run at ``ceiling`` times the gains
+that tripped (each gain on its own; :meth:`Shield.limit`): a tuner that chose a diverging set
+once - a learning one that keeps preferring it, say - cannot go back to it.
+
 The tuner then sees the backed-off gains as the gains in effect (the slave reports them); a
 tuner that tracks its own commanded gains is told through its ``shielded(gains)`` method. The
 shield is part of a tuner (:attr:`Tuner.shield`), stepped by :class:`tuner.node.TunerNode` in
@@ -58,6 +62,8 @@ class ShieldConfig:
             anyway) or after a decision that changed them: two changes so close together
             would meet the slave's ``safety.max_gain_rate`` (100 per s refuses a change of 10
             within 0.1 s).
+        ceiling: after a trip, later commands are capped at this times the gains that tripped,
+            in (0, 1].
     """
 
     growth: float = 1.25
@@ -65,13 +71,15 @@ class ShieldConfig:
     backoff: float = 0.3
     holdoff_s: float = 0.3
     quiet_before_s: float = 0.12
+    ceiling: float = 0.5
 
     def __post_init__(self) -> None:
         checks = (("growth", self.growth, 1.0, math.inf, "> 1"),
                   ("floor_mm", self.floor_mm, 0.0, math.inf, "> 0 mm"),
                   ("backoff", self.backoff, 0.0, 1.0, "in (0, 1)"),
                   ("holdoff_s", self.holdoff_s, -1e-300, math.inf, ">= 0 s"),
-                  ("quiet_before_s", self.quiet_before_s, -1e-300, math.inf, ">= 0 s"))
+                  ("quiet_before_s", self.quiet_before_s, -1e-300, math.inf, ">= 0 s"),
+                  ("ceiling", self.ceiling, 0.0, 1.0 + 1e-12, "in (0, 1]"))
         for name, v, lo, hi, what in checks:
             if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
                     and lo < v < hi):
@@ -94,6 +102,8 @@ class Shield:
         self._sign = 0
         self._carry = 0.0      # a step's allowance, held over the half-cycle it falls in
         self._quiet_until = -math.inf
+        #: The cap on commands after a trip (``None`` before the first).
+        self.ceiling: Gains | None = None
 
     def hold(self, t: float) -> None:
         """A decision changed the gains at ``t``: no trip for ``quiet_before_s`` (the slave's
@@ -128,8 +138,18 @@ class Shield:
         self.trips += 1
         self._prev_peak = self._peak if math.isfinite(self._peak) else self._prev_peak
         self._quiet_until = t + c.holdoff_s
+        cap = Gains(gains.kp * c.ceiling, gains.ki * c.ceiling, gains.kd * c.ceiling)
+        self.ceiling = cap if self.ceiling is None else self.limit(cap)
         b = c.backoff
         return self.bounds.clip(Gains(gains.kp * b, gains.ki * b, gains.kd * b))
+
+    def limit(self, gains: Gains) -> Gains:
+        """``gains`` under the ceiling left by the trips so far (each gain on its own,
+        clipped into the bounds); unchanged before the first trip."""
+        c = self.ceiling
+        if c is None:
+            return gains
+        return self.bounds.clip(Gains(min(gains.kp, c.kp), min(gains.ki, c.ki), min(gains.kd, c.kd)))
 
 
 __all__ = ["Shield", "ShieldConfig"]
