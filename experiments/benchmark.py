@@ -70,6 +70,8 @@ SUITES: dict[str, Suite] = {
     "small": Suite(("nominal", "mass_x2", "loop_50"), setpoints=24, warmup=14,
                    eval_seeds=(10_001,), oracle_maxiter=2, oracle_popsize=3),
     "full": Suite(tuple(FAMILY_OF)),
+    #: the nominal condition alone, five evaluation seeds (the paper scenario's check)
+    "nominal": Suite(("nominal",), eval_seeds=(10_001, 10_002, 10_003, 10_004, 10_005)),
 }
 
 
@@ -285,17 +287,19 @@ def benchmark(base: Any, out: Path, *, suite: str | Suite = "full", jobs: int = 
                      methods=tuple(methods), jobs=jobs, ray=ray, say=say).run()
 
 
-#: Policy files per learned method: ``<prefix>-s<seed>.pt`` in the policies folder.
-POLICY_PREFIXES = {"drl": "adaptive-drl", "drl-paper": "adaptive-paper"}
+#: Policy files per learned method: ``<prefix>-s<seed>.pt`` (the agent preset that made it,
+#: tuner/drl/config.py PRESETS) in the policies folder.
+POLICY_PREFIXES = {"drl": "adaptive", "drl-paper": "paper"}
 
 
 def run_benchmark(*, suite: str = "full", out: Path = Path("results/benchmark"), jobs: int = 2,
                   ray: str | None = None, scenario: str = "adaptive",
-                  policies: Path = Path("policies"), methods: Sequence[str] | None = None,
+                  policies: Path | None = None, methods: Sequence[str] | None = None,
                   say: Callable[[str], None] = print) -> Path:
     """``cathlab benchmark``: ``scenario`` (file or shipped name) on ``suite``, the fixed
-    methods plus every policy file of :data:`POLICY_PREFIXES` found in ``policies``; returns
-    the path of ``table.md``. Raises ``ValueError`` naming a bad suite or method."""
+    methods plus every policy file of :data:`POLICY_PREFIXES` found in ``policies`` (default
+    ``policies/<scenario name>``); returns the path of ``table.md``. Raises ``ValueError``
+    naming a bad suite or method."""
     from cathlab.scenario import load_scenario, resolve_scenario
 
     if suite not in SUITES:
@@ -305,12 +309,14 @@ def run_benchmark(*, suite: str = "full", out: Path = Path("results/benchmark"),
     bad = [m for m in chosen if m not in known]
     if bad:
         raise ValueError(f"method {bad[0]!r}: expected one of {', '.join(known)}")
-    found = {m: find_policies(Path(policies), POLICY_PREFIXES[m]) for m in POLICY_PREFIXES
+    base = load_scenario(resolve_scenario(scenario))
+    policies = Path("policies") / base.name if policies is None else Path(policies)
+    found = {m: find_policies(policies, POLICY_PREFIXES[m]) for m in POLICY_PREFIXES
              if m in chosen}
     for m, files in found.items():
         say(f"{m}: {len(files)} policy file(s) {POLICY_PREFIXES[m]}-s*.pt in {policies}"
             + ("" if files else " (none: skipped)"))
-    return benchmark(load_scenario(resolve_scenario(scenario)), Path(out), suite=suite,
+    return benchmark(base, Path(out), suite=suite,
                      jobs=jobs, ray=ray, policies={m: f for m, f in found.items() if f},
                      methods=[m for m in chosen if m in FIXED_METHODS], say=say)
 

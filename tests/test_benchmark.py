@@ -85,3 +85,28 @@ def test_report_recomputes_the_verdicts_from_the_csv(tmp_path: Path):
     assert "| drl | plant | **missed** |" in text and "UNSTABLE" in text
     assert "| drl | 4 | " in text and "| **no** |" in text
     assert report_lines(out, "bench")[0] == "## Adaptive DRL-PID benchmark (bench)"
+
+
+def test_small_suite_end_to_end_is_resumable(tmp_path: Path):
+    """cathlab benchmark --suite small on real runs: every method, a learned one from a policy
+    file; a second invocation finds every run done and redoes none."""
+    from cathlab.cli import main as cathlab_main
+
+    pol = tmp_path / "policies"
+    assert cathlab_main(["train", "adaptive", "--agent", "adaptive", "--episodes", "1", "--steps",
+                         "3", "--eval-episodes", "1", "--out", str(pol / "adaptive-s0.pt"),
+                         "--quiet"]) == 0
+    out = tmp_path / "bench"
+    args = ["benchmark", "--suite", "small", "--out", str(out), "--policies", str(pol)]
+    assert cathlab_main(args) == 0
+    with (out / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    methods = {r["method"] for r in rows}
+    assert methods == {"fixed", "zn", "fuzzy", "oracle", "drl"}
+    assert {r["condition"] for r in rows} == {"nominal", "mass_x2", "loop_50"}
+    assert all(math.isfinite(float(r["final_error_mm"])) for r in rows)
+    for name in ("table.md", "profiles.png", "meta.json", "tuned.csv"):
+        assert (out / name).stat().st_size > 0
+    before = (out / "results.csv").read_text()
+    assert cathlab_main(args) == 0  # resumed: nothing to do, the same rows
+    assert (out / "results.csv").read_text() == before

@@ -133,5 +133,5 @@ def test_after_a_trip_later_commands_stay_under_the_ceiling():
     assert shield.trips >= 1 and shield.ceiling is not None
     assert run.metrics.max_error_mm < 1.2, run.metrics.max_error_mm
     later = [g["axial"] for _, g in run.gains_log[1:]]  # every change after the start
-    assert later and all(g.kp <= 0.5 * HIGH.kp + 1e-12 and g.kd <= 0.5 * HIGH.kd + 1e-12
+    assert later and all(g.kp <= 0.3 * HIGH.kp + 1e-12 and g.kd <= 0.3 * HIGH.kd + 1e-12
                          for g in later), later

@@ -32,6 +32,9 @@ class TuningObservation:
     latency_s: float = 0.0
     #: Fraction of the states expected in the period that did not arrive (0 if unknown).
     state_loss: float = 0.0
+    #: Mean age (s) of the measurement each state reports when it was sent (``t - x_t``): the
+    #: networked loop's feedback delay with the PID beside the master, else 0.
+    loop_latency_s: float = 0.0
 
 
 class Tuner(ABC):

@@ -44,6 +44,10 @@ link, for a tuner that must adapt to both (the paper's 11 are the ``"paper"`` se
 13    ``latency``         mean age of the window's states on arrival at the tuner, in 0.1 s
                           (the paper's network delay)
 14    ``loss``            fraction of the states expected in the window that did not arrive
+15    ``loop_latency``    mean age of the measurement each state reports when it was sent
+                          (``t - x_t``), in 0.1 s: 0 with the PID on the slave; with the PID
+                          beside the master, the feedback delay of the networked loop, which
+                          the tuner sees from the first window, before any setpoint excites it
 ====  ==================  ======================================================================
 
 Reward (the paper's Eq. 8 with Eq. 9's kernel, ``e`` = |final error| in mm):
@@ -112,7 +116,7 @@ N_FEATURES = len(FEATURE_NAMES)
 #: The observation layouts: the paper's, and the one a plant- and link-adaptive tuner reads.
 FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "paper": FEATURE_NAMES,
-    "adaptive": (*FEATURE_NAMES, "settle", "crossings", "latency", "loss"),
+    "adaptive": (*FEATURE_NAMES, "settle", "crossings", "latency", "loss", "loop_latency"),
 }
 #: The latency feature's unit (s): the paper's network delay.
 LATENCY_UNIT_S = 0.1
@@ -149,10 +153,11 @@ def window_features(
     features: str = "paper",
     latency_s: float = 0.0,
     loss: float = 0.0,
+    loop_latency_s: float = 0.0,
 ) -> np.ndarray:
     """The observation of one window (layout in the module docstring), a new float32 array;
-    ``features="adaptive"`` appends settling, oscillation and the link's ``latency_s`` and
-    ``loss``.
+    ``features="adaptive"`` appends settling, oscillation, the link's ``latency_s`` and
+    ``loss`` and the loop's ``loop_latency_s``.
 
     Example:
         >>> import numpy as np
@@ -191,7 +196,7 @@ def window_features(
                   drift * s, overshoot, setpoint_mm * s, *gain_positions(gains, bounds)]
         if features == "adaptive":
             values += [*_settle_and_crossings(e, step, min_step_mm),
-                       latency_s / LATENCY_UNIT_S, loss]
+                       latency_s / LATENCY_UNIT_S, loss, loop_latency_s / LATENCY_UNIT_S]
         out = np.array(values, dtype=np.float64)
     np.nan_to_num(out, copy=False, nan=CLIP, posinf=CLIP, neginf=-CLIP)
     np.clip(out, -CLIP, CLIP, out=out)
@@ -235,7 +240,8 @@ def features_from_observation(
         raise ValueError(f"observation has gains for {sorted(obs.gains)}: expected {axis!r}") from None
     return window_features(obs.errors_mm, obs.setpoint_mm, gains, bounds, scale_mm=scale_mm,
                            min_step_mm=min_step_mm, features=features,
-                           latency_s=obs.latency_s, loss=obs.state_loss)
+                           latency_s=obs.latency_s, loss=obs.state_loss,
+                           loop_latency_s=obs.loop_latency_s)
 
 
 # -- reward (Eq. 8-9) ----------------------------------------------------------------------------

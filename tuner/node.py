@@ -81,6 +81,7 @@ class TunerNode:
         self._next_pub: float | None = None
         self._errors: list[float] = []
         self._ages: list[float] = []  # receive time - send time of the period's states
+        self._lags: list[float] = []  # send time - sample time of the measurement they report
         self._sim_t: list[float] = []
         self._state_dt: float | None = None  # the slave's state period, as seen here
         self.last_state: State | None = None
@@ -143,6 +144,7 @@ class TunerNode:
                 self._fresh.append(st)
             self._errors.append(st.ex * 1e3)
             self._ages.append(now - st.t)
+            self._lags.append(st.t - st.sample_t)
             self._sim_t.append(st.sim_t)
 
     def observe(self, now: float) -> TuningObservation | None:
@@ -161,9 +163,10 @@ class TunerNode:
             a, r = st.gains_axial, st.gains_rotation
             gains = {"axial": Gains(a.kp, a.ki, a.kd), "rotation": Gains(r.kp, r.ki, r.kd)}
         latency, loss = self._link_figures()
+        lag = float(np.mean(self._lags)) if self._lags else 0.0
         obs = TuningObservation(t=now, setpoint_mm=setpoint_mm,
                                 errors_mm=np.array(self._errors, dtype=np.float64), gains=gains,
-                                latency_s=latency, state_loss=loss)
+                                latency_s=latency, state_loss=loss, loop_latency_s=lag)
         self._pending = (now, obs)
         return obs
 
@@ -199,6 +202,7 @@ class TunerNode:
             self._pending = None
             self._errors = []
             self._ages = []
+            self._lags = []
             self._sim_t = []
             self._next_tune += self.tune_period
             self.decisions += 1

@@ -16,8 +16,10 @@ delayed loop), takes the tripping peak as the one to beat (another trip needs th
 grow again) and stays quiet for ``holdoff_s`` while the new gains cross the link.
 
 **Ceiling.** A trip also caps every later command of the run at ``ceiling`` times the gains
-that tripped (each gain on its own; :meth:`Shield.limit`): a tuner that chose a diverging set
-once - a learning one that keeps preferring it, say - cannot go back to it.
+that tripped (each gain on its own; :meth:`Shield.limit`; by default the backed-off gains
+themselves, since half-way is still unstable in a loop whose delay costs a gain margin of a
+few): a tuner that chose a diverging set once - a learning one that keeps preferring it, say -
+cannot go back to it.
 
 The tuner then sees the backed-off gains as the gains in effect (the slave reports them); a
 tuner that tracks its own commanded gains is told through its ``shielded(gains)`` method. The
@@ -71,7 +73,7 @@ class ShieldConfig:
     backoff: float = 0.3
     holdoff_s: float = 0.3
     quiet_before_s: float = 0.12
-    ceiling: float = 0.5
+    ceiling: float = 0.3
 
     def __post_init__(self) -> None:
         checks = (("growth", self.growth, 1.0, math.inf, "> 1"),

@@ -169,16 +169,16 @@ def run_recording_plot(mod: ModuleType, options: dict[str, Any]) -> int:
 
 
 def add_benchmark(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--suite", choices=("small", "full"),
-                   help="condition suite (experiments/conditions.py; default full)")
+    p.add_argument("--suite", choices=("small", "full", "nominal"),
+                   help="condition suite (experiments/benchmark.py SUITES; default full)")
     p.add_argument("--out", type=Path, help="output folder (default results/benchmark)")
     p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
     p.add_argument("--ray", metavar="ADDRESS",
                    help="run the cells on a Ray cluster ('local' starts one here)")
     p.add_argument("--scenario", help="base scenario, file or shipped name (default adaptive)")
     p.add_argument("--policies", type=Path, metavar="DIR",
-                   help="folder of the policy files adaptive-drl-s<k>.pt and adaptive-paper-s<k>.pt "
-                   "(default policies)")
+                   help="folder of the policy files adaptive-s<k>.pt (drl) and paper-s<k>.pt "
+                   "(drl-paper) (default policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
                    help="comma-separated subset of fixed,zn,fuzzy,oracle,drl,drl-paper (default: all)")
 
