@@ -3,13 +3,13 @@ preset with each of its pieces switched back to the paper's, trained with the sa
 budget and scored on the same held-out conditions, in one run.
 
 Each variant is trained on ``scenarios/adaptive.toml`` (domain randomisation on) for
-``--episodes`` episodes x 100 steps, one run per seed, then evaluated like the benchmark (the
+``--episodes`` episodes of the scenario's 50 steps, one run per seed, then evaluated like the benchmark (the
 runs' final error after the warm-up windows, evaluation seeds disjoint from training) on
 ``--conditions``. The table gives, per variant, the IQM over seeds x conditions of the
 ZN-normalised score (ZN's error / the variant's: > 1 beats ZN), with a stratified-bootstrap
 95 % CI, and the unstable runs. The ratio line compares the adaptive preset with the paper's.
 
-    python bench/ablation.py [--episodes 200] [--seeds 3] [--workers 2]
+    python bench/ablation.py [--episodes 300] [--seeds 3] [--workers 2]
                              [--conditions nominal,mass_x2,tau_x2,loop_50] [--quick]
 """
 
@@ -30,11 +30,13 @@ sys.path.insert(0, str(ROOT))
 VARIANTS = {
     "adaptive": {},
     "- features": {"features": "paper"},
-    "- coarse actions": {"actions": "paper"},
+    "- grid actions": {"actions": "paper"},
     "- log reward": {"reward": "paper"},
     "- n-step": {"n_step": 1},
     "- double DQN": {"double_dqn": False},
     "- dueling": {"dueling": False},
+    "- shield": {"shield": False},
+    "- short discount": {"gamma": 0.85},
     "paper agent": None,
 }
 
@@ -77,7 +79,7 @@ def train_and_score(job: tuple) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--episodes", type=int, default=300)
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--conditions", default="nominal,mass_x2,tau_x2,loop_50")
@@ -93,7 +95,7 @@ def main() -> None:
     jobs = [(name, ch, seed, args.episodes, conds, args.setpoints)
             for name, ch in VARIANTS.items() for seed in range(args.seeds)]
     rows = list(map_tasks(train_and_score, jobs, args.workers))
-    print(f"ablation: {args.episodes} episodes x 100 steps, {args.seeds} seed(s), conditions "
+    print(f"ablation: {args.episodes} episodes of 50 steps, {args.seeds} seed(s), conditions "
           f"{', '.join(conds)}; score = ZN's error / the variant's (> 1 beats ZN)")
     print(f"{'variant':18s} {'IQM [95% CI]':>26s}  unstable  train wall/run")
     iqms = {}

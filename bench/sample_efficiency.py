@@ -3,7 +3,7 @@ run, on the same env, budgets and evaluation.
 
 For each algorithm and seed, one training run up to the largest budget on the adaptive MDP
 (``scenarios/adaptive.toml``: plant and link drawn per episode, the adaptive observation, the
-log-error reward, tuning bounds [0.01, 10], 100-step episodes of 1 s periods, gamma 0.85); at
+log-error reward, tuning bounds [0.01, 10], 50-step episodes of 1 s periods); at
 every budget on the way (``--budgets``, env steps) the current greedy policy is evaluated on
 held-out conditions of the benchmark suite (``--conditions``, evaluation seeds disjoint from
 training, start at the paper's base gains) and scored as the benchmark scores: the final error
@@ -11,7 +11,8 @@ of the windows after the warm-up, normalised by re-autotuned ZN's on the same co
 seed (``ZN / algorithm``: > 1 beats ZN). The table shows the IQM over seeds x conditions with
 a stratified-bootstrap 95 % CI (rliable). Algorithms:
 
-* ``drl``: ours, :data:`tuner.drl.config.PRESETS` ``adaptive`` (discrete, 13 actions);
+* ``drl``: ours, :data:`tuner.drl.config.PRESETS` ``adaptive`` (discrete, 55 actions, the
+  stability shield);
 * ``drl-paper``: the paper's agent (``paper`` preset) on the same env;
 * ``sac``, ``ppo``: SB3 defaults on the continuous env (``cathlab/PidTuning-v0``);
 * ``rppo``: sb3-contrib's RecurrentPPO (LSTM policy) on the continuous env.

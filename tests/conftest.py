@@ -31,7 +31,7 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config: pytest.Config)
     terminalreporter.section(f"bad input: {len(rows)} command lines, one line each on stderr")
     w = min(60, max(len(r[0]) for r in rows))
     for argv, err, status in rows:
-        terminalreporter.line(f"{argv.ljust(w)}  {status:>3}  {err}")
+        terminalreporter.line(f"{argv.ljust(w)}  {str(status):>3}  {err}")
     target = os.environ.get("CATHLAB_BAD_INPUT_TABLE")
     if target:
         def cell(text: str) -> str:

@@ -33,7 +33,7 @@ BASE = {"run": ["paper"], "tune": ["paper", "--tuner", "fixed"], "config": ["pap
         "report": ["{tmp}"], "view": ["{rrd}"], "info": ["{rrd}"], "echo": ["state"],
         "hz": ["state"], "certs": ["{tmp}/certs"]}
 #: Commands whose --out is a folder (the others write one file).
-OUT_FOLDER = {"reproduce", "sweep", "robustness"}
+OUT_FOLDER = {"reproduce", "sweep", "robustness", "benchmark"}
 
 
 @dataclass(frozen=True)
@@ -190,7 +190,7 @@ HAND: list[Case] = [
     Case(("sweep", "--grid", "nope", "--out", "{tmp}/s"), "grid 'nope': not a file nor a shipped grid"),
     Case(("sweep", "--only", "nonsense", "--out", "{tmp}/s"), "cell filter 'nonsense': expected key=value"),
     Case(("robustness", "--plants", "moon", "--out", "{tmp}/r"), "plants ['moon']: expected some of nominal"),
-    Case(("report", "{tmp}"), "no reproduce or sweep output under"),
+    Case(("report", "{tmp}"), "no reproduce, sweep or benchmark output under"),
     Case(("recording-plot", "{tmp}/o.png", "--from", "{corrupt}"), "not a readable Rerun recording"),
     Case(("config", "paper", "--set", "setpoints.kind=bogus"), "setpoints.kind = 'bogus': expected one of gaussian"),
     Case(("params", "paper", "--set", "colour.x=1"), "colour: unknown key (allowed here:"),

@@ -178,7 +178,7 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", help="base scenario, file or shipped name (default adaptive)")
     p.add_argument("--policies", type=Path, metavar="DIR",
                    help="folder of the policy files adaptive-s<k>.pt (drl) and paper-s<k>.pt "
-                   "(drl-paper) (default policies/<scenario name>)")
+                   "(drl-paper) (when omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
                    help="comma-separated subset of fixed,zn,fuzzy,oracle,drl,drl-paper (default: all)")
 
