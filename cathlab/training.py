@@ -68,7 +68,8 @@ def from_scenario(scenario: Scenario, config: DrlConfig | None = None,
                   ) -> tuple[DrlConfig, dict[str, Any]]:
     """``(config, env_kwargs)`` for training on ``scenario``: its plant, controller, network,
     tuning period and bounds; a ``gaussian`` setpoint table's ``count`` (-> steps per episode)
-    and ``zero_first``. Other config fields come from ``config``.
+    and ``zero_first``; ``[train] base_gains`` when set. Other config fields come from
+    ``config``.
 
     Example:
         >>> from cathlab.scenario import load_scenario_text
@@ -82,6 +83,8 @@ def from_scenario(scenario: Scenario, config: DrlConfig | None = None,
     b = env.bounds
     cfg = replace(config, gain_bounds=(b.lo, b.hi), steps=env.episode_steps,
                   zero_first=env.zero_first)
+    if scenario.train is not None and scenario.train.base_gains is not None:
+        cfg = replace(cfg, base_gains=scenario.train.base_gains)  # [train] overrides the agent
     return cfg, {"scenario": scenario}
 
 

@@ -338,3 +338,21 @@ def test_steps_per_second():
     print(f"\nPidTuningEnv: {rate:.0f} steps/s ({rate * env.ticks_per_step:.0f} ticks/s, "
           f"{ratio:.2f} of the bare control tick's {bare:.0f} ticks/s)")
     assert ratio > 0.2
+
+
+def test_train_table_base_gains_overrides_the_agents_start_rule():
+    """``[train] base_gains`` is not a dead key: it sets where each training episode starts;
+    omitted, the agent's own rule stays. The scenario accepts exactly the agent's rules."""
+    from cathlab.scenario import load_scenario_text
+    from cathlab.scenario.train import BASE_GAINS as SCENARIO_RULES
+    from cathlab.training import from_scenario
+    from tuner.drl.config import BASE_GAINS, PRESETS
+
+    assert SCENARIO_RULES == BASE_GAINS
+    text = '[setpoints]\nkind = "gaussian"\ncount = 5\n[train]\nmass = [1.0, 2.0]\n'
+    cfg, _ = from_scenario(load_scenario_text(text), PRESETS["adaptive"])
+    assert cfg.base_gains == PRESETS["adaptive"].base_gains == "mixed"
+    cfg, _ = from_scenario(load_scenario_text(text + 'base_gains = "paper"\n'), PRESETS["adaptive"])
+    assert cfg.base_gains == "paper"
+    with pytest.raises(ValueError, match="train.base_gains = 'uniform'"):
+        load_scenario_text(text + 'base_gains = "uniform"\n')

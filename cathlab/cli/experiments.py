@@ -247,7 +247,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         "matplotlib fallback (docs/img/rerun_demo.png)", add_recording_plot, run_recording_plot),
     "benchmark": Experiment(
         "benchmark", "run_benchmark", "every tuner on every condition of a suite, 5 training "
-        "seeds per learned method, IQM and CIs (issue 14); parallel, resumable",
+        "seeds per learned method, IQM and CIs; parallel, resumable",
         add_benchmark, run_benchmark),
     "links": Experiment(
         "links", "links", "kernel packet loss on Zenoh TCP and UDP links between network hosts "

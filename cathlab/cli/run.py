@@ -274,7 +274,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_web_args(d, "the live run (the viewer keeps serving after the run until Ctrl-C)")
     d.set_defaults(func=cmd_demo)
 
-    tr = sub.add_parser("train", help="train the paper's DRL tuner and save a policy file")
+    tr = sub.add_parser("train", help="train a DRL tuner (the paper's agent or the adaptive one) "
+                        "and save a policy file")
     scenario_args(tr, optional=True)
     tr.add_argument("--agent", choices=("paper", "adaptive"),
                     help="the agent (tuner/drl/config.py PRESETS): the paper's DQN (default) or "

@@ -23,10 +23,11 @@ key                 default                    what is drawn per episode
 ``topologies``      ["slave"]                  where the PID runs (uniform choice)
 ``loop_delay_s``    [0.0, 0.1]                 one-way delay inside the loop (PID beside the
                                                master), s (uniform)
-``base_gains``      "log-uniform"              start gains: "log-uniform" within the tuning
-                                               bounds (small gains as likely as large ones, so
-                                               the evaluation's start (1, 1, 0.01) is covered),
-                                               "uniform" (the paper) or "paper"
+``base_gains``      (the agent's)              start gains of each episode, overriding the
+                                               agent's own (paper's agent: "random", uniform
+                                               within the bounds; adaptive: "mixed", half at
+                                               the evaluation's start, half "log-uniform");
+                                               or "paper", the base gains clipped in bounds
 ==================  =========================  ===============================================
 
 A range ``[a, a]`` fixes the value; ``[1.0, 1.0]`` for a factor keeps the scenario's own.
@@ -50,7 +51,8 @@ import numpy as np
 from sim.params import VARIANTS
 
 TOPOLOGIES = ("slave", "master")
-BASE_GAINS = ("log-uniform", "uniform", "paper", "mixed")
+#: The start-gain rules (tuner.drl.config.BASE_GAINS; a test keeps them equal).
+BASE_GAINS = ("random", "log-uniform", "paper", "mixed")
 
 
 def _range(default: tuple[float, float], lo: float, hi: float, unit: str, why: str, *,
@@ -123,9 +125,10 @@ class TrainConfig:
     loop_delay_s: tuple[float, float] = _range(
         (0.0, 0.1), 0.0, 10.0, "s",
         why="one-way delay inside the loop when the PID sits beside the master (uniform)")
-    base_gains: str = _choice(
-        "log-uniform", "start gains: log-uniform within the tuning bounds (small as likely as "
-        "large, so the evaluation's start (1, 1, 0.01) is covered), uniform (the paper) or paper")
+    base_gains: str | None = _choice(
+        None, "start gains of each episode, overriding the agent's own (paper's agent: random, "
+        "uniform within the bounds; adaptive: mixed, half at the evaluation's start, half "
+        "log-uniform): random, log-uniform, paper or mixed")
 
     def __post_init__(self) -> None:
         for name, (lo_ok, hi_ok, unit, _log) in _RANGES.items():
@@ -150,7 +153,7 @@ class TrainConfig:
         if "flexible" in self.variants:
             raise ValueError("train.variants: 'flexible' is not drawn for training (a flexcomp "
                              "catheter is ~100x slower); evaluate on it instead")
-        if self.base_gains not in BASE_GAINS:
+        if self.base_gains is not None and self.base_gains not in BASE_GAINS:
             raise ValueError(f"train.base_gains = {self.base_gains!r}: expected one of "
                              f"{', '.join(BASE_GAINS)}")
 
@@ -167,8 +170,9 @@ class TrainConfig:
         return cls(**data)
 
     def to_mapping(self) -> dict[str, Any]:
-        return {f.name: list(v) if isinstance(v := getattr(self, f.name), tuple) else v
-                for f in fields(self)}
+        """The ``[train]`` table (an unset ``base_gains`` is left out: TOML has no null)."""
+        return {f.name: list(v) if isinstance(v, tuple) else v
+                for f in fields(self) if (v := getattr(self, f.name)) is not None}
 
     def draw(self, rng: np.random.Generator) -> Draw:
         """One episode's conditions (``rng``: the env's seeded generator)."""
