@@ -168,3 +168,34 @@ def write_table(rows: list[dict[str, str]], path: Path) -> Path:
     with atomic_write(path) as fh:
         fh.write("\n".join(lines) + "\n")
     return path
+
+
+def run_transfer(*, scenario: str = "adaptive", policies: Path | None = None,
+                 out: Path = Path("results/transfer"), budget: int = 20, jobs: int = 2,
+                 conditions: tuple[str, ...] = NEW_PLANTS,
+                 say: Callable[[str], None] = print) -> Path:
+    """``cathlab transfer``: every ``adaptive-s<k>.pt`` of ``policies`` (default
+    ``policies/<scenario name>``) on each new plant; returns the path of ``transfer.md``.
+    Raises ``ValueError`` naming a bad condition, budget or an empty policy folder."""
+    from cathlab.scenario import load_scenario, resolve_scenario
+    from experiments.benchmark import find_policies
+
+    bad = [c for c in conditions if c not in NEW_PLANTS]
+    if bad:
+        raise ValueError(f"--conditions {bad[0]!r}: expected a subset of {', '.join(NEW_PLANTS)}")
+    if not 1 <= budget <= 1000:
+        raise ValueError(f"--budget {budget}: expected an integer in [1, 1000] episodes")
+    base = load_scenario(resolve_scenario(scenario))
+    folder = Path("policies") / base.name if policies is None else Path(policies)
+    found = find_policies(folder, "adaptive")
+    if not found:
+        raise ValueError(f"--policies {str(folder)!r}: no adaptive-s<k>.pt policy files there "
+                         f"(make them with cathlab train {base.name} --agent adaptive)")
+    say(f"transfer: {len(found)} policy file(s) in {folder}, new plants {', '.join(conditions)}, "
+        f"{budget} episodes each")
+    return transfer(base, found, Path(out), budget=budget, jobs=jobs, conditions=tuple(conditions),
+                    say=say)
+
+
+__all__ = ["NEW_PLANTS", "new_plant", "run_job", "run_transfer", "transfer", "write_table"]
+

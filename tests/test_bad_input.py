@@ -33,7 +33,7 @@ BASE = {"run": ["paper"], "tune": ["paper", "--tuner", "fixed"], "config": ["pap
         "report": ["{tmp}"], "view": ["{rrd}"], "info": ["{rrd}"], "echo": ["state"],
         "hz": ["state"], "certs": ["{tmp}/certs"]}
 #: Commands whose --out is a folder (the others write one file).
-OUT_FOLDER = {"reproduce", "sweep", "robustness", "benchmark"}
+OUT_FOLDER = {"reproduce", "sweep", "robustness", "benchmark", "transfer"}
 
 
 @dataclass(frozen=True)

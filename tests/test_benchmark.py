@@ -110,3 +110,28 @@ def test_small_suite_end_to_end_is_resumable(tmp_path: Path):
     before = (out / "results.csv").read_text()
     assert cathlab_main(args) == 0  # resumed: nothing to do, the same rows
     assert (out / "results.csv").read_text() == before
+
+
+def test_transfer_command_writes_episodes_to_zn_per_seed_and_mode(tmp_path: Path):
+    """cathlab transfer on a real (1-episode) policy: a curve per mode, its table, resumable."""
+    from cathlab.cli import main as cathlab_main
+
+    pol = tmp_path / "policies"
+    assert cathlab_main(["train", "adaptive", "--agent", "adaptive", "--episodes", "1", "--steps",
+                         "3", "--eval-episodes", "1", "--out", str(pol / "adaptive-s0.pt"),
+                         "--quiet"]) == 0
+    out = tmp_path / "transfer"
+    args = ["transfer", "--policies", str(pol), "--out", str(out), "--budget", "1",
+            "--conditions", "tau_x3", "--jobs", "1"]
+    assert cathlab_main(args) == 0
+    with (out / "transfer.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted(r["mode"] for r in rows) == ["online", "scratch", "transfer"]
+    assert all(r["condition"] == "tau_x3" and r["budget"] == "1" for r in rows)
+    assert all(math.isfinite(float(r["zn_mm"])) and float(r["zn_mm"]) > 0 for r in rows)
+    table = (out / "transfer.md").read_text()
+    assert table.count("| tau_x3 |") == 3
+    before = (out / "transfer.csv").read_text()
+    assert cathlab_main(args) == 0
+    assert (out / "transfer.csv").read_text() == before
+    assert cathlab_main(["transfer", "--policies", str(tmp_path), "--out", str(out)]) == 2

@@ -1,5 +1,5 @@
-"""``cathlab reproduce | sweep | report | robustness | figures | recording-plot``: the
-experiments' command lines.
+"""``cathlab reproduce | sweep | report | robustness | figures | recording-plot | benchmark |
+transfer | links``: the experiments' command lines.
 
 The experiments sit above ``cathlab`` in the layers (``experiments`` imports ``cathlab``, never
 the reverse; checked by lint-imports), so this module declares their flags and reaches each one
@@ -192,6 +192,28 @@ def run_benchmark(mod: ModuleType, options: dict[str, Any]) -> int:
     return 0
 
 
+def add_transfer(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", help="base scenario, file or shipped name (default adaptive)")
+    p.add_argument("--policies", type=Path, metavar="DIR",
+                   help="folder of the trained adaptive-s<k>.pt files (when omitted: "
+                   "policies/<scenario name>)")
+    p.add_argument("--out", type=Path, help="output folder (default results/transfer)")
+    p.add_argument("--budget", type=int_in(1), help="episodes per curve (default 20)")
+    p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
+    p.add_argument("--conditions", type=_csv, metavar="C[,C]",
+                   help="new plants, a subset of mass_x4,tau_x3 (default: both)")
+
+
+def run_transfer(mod: ModuleType, options: dict[str, Any]) -> int:
+    _out_dir("--out", options)
+    if "conditions" in options:
+        options["conditions"] = tuple(options["conditions"])
+    table = mod.run_transfer(**options)
+    print(table.read_text(), end="")
+    print(f"wrote {table.parent}/transfer.csv, transfer.md")
+    return 0
+
+
 def add_links(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loss", type=float, help="packet / message loss (default 0.05)")
     p.add_argument("--tcp-duration", type=float, help="TCP kernel run, s (default 180.0)")
@@ -249,6 +271,10 @@ EXPERIMENTS: dict[str, Experiment] = {
         "benchmark", "run_benchmark", "every tuner on every condition of a suite, 5 training "
         "seeds per learned method, IQM and CIs; parallel, resumable",
         add_benchmark, run_benchmark),
+    "transfer": Experiment(
+        "transfer", "run_transfer", "episodic policy transfer: episodes a trained adaptive "
+        "policy needs on a new plant to reach ZN, vs from scratch and online", add_transfer,
+        run_transfer),
     "links": Experiment(
         "links", "links", "kernel packet loss on Zenoh TCP and UDP links between network hosts "
         "against the channel model (root)", add_links, run_links),
