@@ -7,7 +7,7 @@
 - :mod:`net.channel`: the receiver-side network impairment model (delay, jitter, loss, ...).
 - :mod:`net.bus`: the ``Bus`` interface, ``LocalBus`` (in-process) and ``ZenohBus``.
 
-``zenoh`` is imported only when a :class:`~net.bus.ZenohBus` is built, so the lockstep runner
+``zenoh`` is imported only when a :class:`~net.zenoh_bus.ZenohBus` is built, so the lockstep runner
 does not load it.
 
 Example:
@@ -28,8 +28,6 @@ from net.bus import (
     LivelinessToken,
     LivelinessWatch,
     LocalBus,
-    ZenohBus,
-    ZenohConfig,
 )
 from net.channel import Channel, Impairments
 from net.keys import Keys, check_key_expr, key_matches
@@ -52,6 +50,7 @@ from net.protocol import (
     Status,
     decode,
 )
+from net.zenoh_bus import ZenohBus, ZenohConfig
 
 __all__ = [
     "Actuation",

@@ -7,7 +7,7 @@ handed. That is what lets one node run unchanged on both runners:
 * the **lockstep** runner (:mod:`cathlab.lockstep`): every node of a run in one process, over a
   :class:`~net.bus.LocalBus`, on a virtual clock, as fast as the CPU allows, deterministic;
 * the **realtime** runner (:mod:`cathlab.realtime`): the nodes of one process over a
-  :class:`~net.bus.ZenohBus`, paced on the monotonic clock with absolute deadlines.
+  :class:`~net.zenoh_bus.ZenohBus`, paced on the monotonic clock with absolute deadlines.
 
 What a node may do in ``step(now)``:
 

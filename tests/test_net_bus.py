@@ -9,10 +9,11 @@ import uuid
 
 import pytest
 
-from net.bus import Bus, BusClosedError, Inbox, LocalBus, ZenohBus, ZenohConfig
+from net.bus import Bus, BusClosedError, Inbox, LocalBus
 from net.channel import Channel, Impairments
 from net.keys import Keys, check_key_expr, key_matches
 from net.protocol import Setpoint, decode
+from net.zenoh_bus import ZenohBus, ZenohConfig
 from procs import free_port
 
 KEYS = Keys("unit")
