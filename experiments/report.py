@@ -70,7 +70,7 @@ from experiments.reproduce import (
     training_rows_from,
     write_csv_atomic,
 )
-from experiments.sweep import CI_METHOD, condition_means
+from experiments.sweep_plot import CI_METHOD, condition_means
 
 #: Episodes the paper's training took (claim 2).
 PAPER_EPISODES = 20

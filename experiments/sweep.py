@@ -62,23 +62,37 @@ run-level metrics only).
 from __future__ import annotations
 
 import csv
-import math
 import os
 import socket
 import sys
 import tempfile
 import time
-import tomllib
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from experiments.grid import (  # the grid's names are the sweep's too (__all__)
+    ERROR_FIELDS,
+    FLOAT_AXES,
+    GRIDS,
+    KEY_FIELDS,
+    METRIC_FIELDS,
+    RESULT_FIELDS,
+    TOPOLOGIES,
+    TRANSPORTS,
+    ZENOH_METHODS,
+    Grid,
+    GridError,
+    cell_name,
+    load_grid,
+    matches,
+    network_overrides,
+    norm_key,
+    parse_filter,
+    sort_key,
+)
 from experiments.reproduce import (
-    METHODS,
-    OPTIMAL_SEED,
     MethodSpec,
     RunTask,
     fmt_field,
@@ -91,221 +105,8 @@ from experiments.reproduce import (
     write_csv_atomic,
     write_json_atomic,
 )
-from experiments.stats import MIN_CI_GROUPS, UNSTABLE_MM, bootstrap_mean_ci
-
-GRIDS = Path(__file__).resolve().parent / "grids"  # package data
-TOPOLOGIES = ("slave", "master")
-TRANSPORTS = ("lockstep", "zenoh")
-KEY_FIELDS = ("transport", "topology", "method", "delay_ms", "jitter_ms", "loss", "seed")
-METRIC_FIELDS = ("n", "final_mean_mm", "final_std_mm", "final_max_mm", "rms_mm", "iae_mm_s",
-                 "max_error_mm", "unstable", "gain_rejects")
-RESULT_FIELDS = KEY_FIELDS + METRIC_FIELDS
-ERROR_FIELDS = KEY_FIELDS + ("setpoint", "setpoint_mm", "final_error_mm")
-#: Methods a zenoh cell can run (the tuner process has no --policy option).
-ZENOH_METHODS = ("fixed", "zn", "optimal", "fuzzy")
-FLOAT_AXES = ("delay_ms", "jitter_ms", "loss")
-
-
-class GridError(ValueError):
-    """A grid file that cannot be run: the message names the key and what is allowed."""
-
-
-@dataclass(frozen=True)
-class Grid:
-    """The axes of a sweep (validated by :func:`load_grid`)."""
-
-    name: str
-    scenario: str
-    delay_ms: tuple[float, ...]
-    jitter_ms: tuple[float, ...] = (0.0,)
-    loss: tuple[float, ...] = (0.0,)
-    methods: tuple[str, ...] = ("fixed", "zn")
-    seeds: tuple[int, ...] = (0,)
-    topologies: tuple[str, ...] = ("slave",)
-    setpoints: int | None = None
-    hold_s: float | None = None
-    overrides: tuple[str, ...] = ()
-    policy: str = "policies/paper-drl.pt"
-    description: str = ""
-    optimal: dict = field(default_factory=lambda: {"seed": OPTIMAL_SEED, "maxiter": 8, "popsize": 6})
-
-    def base_overrides(self) -> list[str]:
-        """Scenario overrides every cell shares (setpoint count and hold, extra keys)."""
-        out = []
-        if self.setpoints is not None:
-            out.append(f"setpoints.count={self.setpoints}")
-        if self.hold_s is not None:
-            out.append(f"setpoints.hold_s={self.hold_s!r}")
-        return out + list(self.overrides)
-
-    def cells(self, transport: str = "lockstep") -> list[dict[str, Any]]:
-        """Every (cell, seed) as a dict of axis values, in key order."""
-        return [{"transport": transport, "topology": t, "method": m, "delay_ms": d,
-                 "jitter_ms": j, "loss": p, "seed": s}
-                for t in self.topologies for m in self.methods for d in self.delay_ms
-                for j in self.jitter_ms for p in self.loss for s in self.seeds]
-
-
-def _numbers(data: dict, key: str, lo: float, hi: float, default: Any = None) -> tuple[float, ...]:
-    v = data.get(key, default)
-    if v is None:
-        raise GridError(f"{key}: missing (expected a list of numbers in [{lo:g}, {hi:g}])")
-    vals = v if isinstance(v, list) else [v]
-    if not vals or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                           and lo <= x <= hi for x in vals):
-        raise GridError(f"{key} = {v!r}: expected a non-empty list of numbers in [{lo:g}, {hi:g}]")
-    return tuple(float(x) for x in vals)
-
-
-def _strings(data: dict, key: str, allowed: Sequence[str], default: Sequence[str]) -> tuple[str, ...]:
-    v = data.get(key, list(default))
-    vals = v if isinstance(v, list) else [v]
-    bad = [x for x in vals if x not in allowed]
-    if not vals or bad:
-        raise GridError(f"{key} = {v!r}: expected a non-empty list of {', '.join(allowed)}")
-    return tuple(dict.fromkeys(vals))
-
-
-def load_grid(grid: str | Path) -> Grid:
-    """Read and validate a grid: a TOML path, or the name of a shipped grid (``small``)."""
-    p = Path(grid)
-    if not p.is_file() and (GRIDS / f"{grid}.toml").is_file():
-        p = GRIDS / f"{grid}.toml"
-    if not p.is_file():
-        shipped = ", ".join(sorted(f.stem for f in GRIDS.glob("*.toml")))
-        raise GridError(f"grid {grid!r}: not a file nor a shipped grid ({shipped})")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise GridError(f"{p}: not valid TOML: {exc}") from None
-    known = {f for f in Grid.__dataclass_fields__}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise GridError(f"{p}: {unknown[0]}: unknown key (allowed: {', '.join(sorted(known))})")
-    seeds = data.get("seeds", [0])
-    if isinstance(seeds, int) and not isinstance(seeds, bool):
-        seeds = list(range(seeds))
-    if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) and not isinstance(s, bool)
-                                                      and s >= 0 for s in seeds)):
-        raise GridError(f"seeds = {seeds!r}: expected a count or a non-empty list of integers >= 0")
-    setpoints = data.get("setpoints")
-    if setpoints is not None and not (isinstance(setpoints, int) and setpoints >= 1):
-        raise GridError(f"setpoints = {setpoints!r}: expected an integer >= 1")
-    hold = data.get("hold_s")
-    if hold is not None and not (isinstance(hold, (int, float)) and hold > 0):
-        raise GridError(f"hold_s = {hold!r}: expected a number > 0 s")
-    overrides = data.get("overrides", [])
-    if not (isinstance(overrides, list) and all(isinstance(o, str) for o in overrides)):
-        raise GridError(f"overrides = {overrides!r}: expected a list of \"key=value\" strings")
-    optimal = {"seed": OPTIMAL_SEED, "maxiter": 8, "popsize": 6, **data.get("optimal", {})}
-    if set(optimal) - {"seed", "maxiter", "popsize"}:
-        raise GridError(f"optimal = {optimal!r}: expected the keys seed, maxiter, popsize")
-    if optimal["seed"] in seeds:
-        raise GridError(f"optimal.seed = {optimal['seed']}: one of the grid's seeds; the optimal "
-                        "gains must be tuned on held-out setpoints")
-    g = Grid(
-        name=str(data.get("name", p.stem)),
-        description=str(data.get("description", "")),
-        scenario=str(data.get("scenario", "scenarios/paper.toml")),
-        delay_ms=_numbers(data, "delay_ms", 0, 10000),
-        jitter_ms=_numbers(data, "jitter_ms", 0, 10000, [0]),
-        loss=_numbers(data, "loss", 0, 1, [0.0]),
-        methods=_strings(data, "methods", METHODS, ("fixed", "zn")),
-        seeds=tuple(dict.fromkeys(seeds)),
-        topologies=_strings(data, "topologies", TOPOLOGIES, ("slave",)),
-        setpoints=setpoints, hold_s=None if hold is None else float(hold),
-        overrides=tuple(overrides), policy=str(data.get("policy", "policies/paper-drl.pt")),
-        optimal=optimal,
-    )
-    from cathlab.scenario import load_scenario
-
-    load_scenario(resolve_path(g.scenario, what="scenario"), overrides=g.base_overrides())
-    return g
-
-
-def network_overrides(topology: str, delay_ms: float, jitter_ms: float, loss: float) -> list[str]:
-    """The scenario overrides of one cell's network (nothing for a perfect network).
-
-    Example:
-        >>> network_overrides("master", 100, 0, 0.0)
-        ['network.topology="master"', 'network.master_to_slave.delay_s=0.1', \
-'network.slave_to_master.delay_s=0.1']
-    """
-    if topology == "slave":
-        dirs = ("master_to_slave", "slave_to_master", "tuner_to_slave", "slave_to_tuner")
-        out = []
-    else:
-        dirs = ("master_to_slave", "slave_to_master")
-        out = ['network.topology="master"']
-    for d in dirs:
-        if delay_ms:
-            out.append(f"network.{d}.delay_s={delay_ms / 1000.0!r}")
-        if jitter_ms:
-            out.append(f"network.{d}.jitter_s={jitter_ms / 1000.0!r}")
-        if loss:
-            out.append(f"network.{d}.loss={float(loss)!r}")
-    return out
-
-
-# -- cell keys and CSV rows -------------------------------------------------------------
-def norm_key(cell: dict[str, Any]) -> tuple[str, ...]:
-    """A cell's identity as CSV strings (floats as ``repr(float)``, the seed as an int)."""
-    out = []
-    for f in KEY_FIELDS:
-        v = cell[f]
-        if f in FLOAT_AXES:
-            v = repr(float(v))
-        elif f == "seed":
-            v = str(int(v))
-        out.append(str(v))
-    return tuple(out)
-
-
-def sort_key(key: Sequence[str]) -> tuple:
-    """Numeric order of a normalised key (transport, topology, method, delay, jitter, loss, seed)."""
-    return (key[0], key[1], key[2], float(key[3]), float(key[4]), float(key[5]), int(key[6]))
-
-
-def cell_name(key: Sequence[str]) -> str:
-    """A file-name-safe name of a cell, e.g. ``lockstep-slave-zn-d100-j0-l0-s3``."""
-    d, j, p = (f"{float(x):g}" for x in key[3:6])
-    return f"{key[0]}-{key[1]}-{key[2]}-d{d}-j{j}-l{p}-s{key[6]}"
-
-
-def parse_filter(text: str) -> dict[str, str]:
-    """``"method=zn,delay_ms=100"`` -> ``{"method": "zn", "delay_ms": "100"}`` (keys checked)."""
-    out = {}
-    for part in filter(None, (s.strip() for s in text.split(","))):
-        if "=" not in part:
-            raise GridError(f"cell filter {text!r}: expected key=value[,key=value], e.g. "
-                            "method=zn,delay_ms=100")
-        k, v = (s.strip() for s in part.split("=", 1))
-        if k not in KEY_FIELDS:
-            raise GridError(f"cell filter {text!r}: {k!r} is not an axis ({', '.join(KEY_FIELDS)})")
-        out[k] = v
-    return out
-
-
-def matches(cell: dict[str, Any], filters: Sequence[dict[str, str]] | None) -> bool:
-    """True when ``cell`` matches any filter (no filters: everything matches)."""
-    if not filters:
-        return True
-    for f in filters:
-        ok = True
-        for k, v in f.items():
-            c = cell[k]
-            if k in FLOAT_AXES or k == "seed":
-                try:
-                    ok = math.isclose(float(c), float(v), rel_tol=1e-12, abs_tol=1e-12)
-                except ValueError:
-                    ok = False
-            else:
-                ok = str(c) == v
-            if not ok:
-                break
-        if ok:
-            return True
-    return False
+from experiments.stats import UNSTABLE_MM
+from experiments.sweep_plot import CI_METHOD, condition_means, plot_error_vs_delay
 
 
 def read_rows(path: Path, fields: Sequence[str]) -> list[dict[str, str]]:
@@ -568,105 +369,11 @@ def sweep(grid: str | Path | Grid, out: Path, jobs: int = 2, ray: str | None = N
     return store.results_path
 
 
-#: How the sweep's intervals are made (said on every plot and in the report).
-CI_METHOD = "95 % percentile bootstrap CI over seeds (never below zero for an error)"
-
-
-def condition_means(rows: list[dict[str, str]]) -> dict[tuple, dict[str, Any]]:
-    """Per (transport, topology, method, delay, jitter, loss): the per-seed mean final errors,
-    their mean and its 95 % percentile bootstrap CI over seeds (:data:`CI_METHOD`: resampled
-    means of non-negative errors stay within the data, so the interval never goes below zero,
-    as a t-interval of a skewed error does), and the unstable count."""
-    groups: dict[tuple, list[dict]] = {}
-    for r in rows:
-        k = norm_key(r)
-        groups.setdefault(k[:6], []).append(r)
-    out = {}
-    for k, rs in groups.items():
-        rs = sorted(rs, key=lambda r: int(r["seed"]))
-        vals = [float(r["final_mean_mm"]) for r in rs]
-        m = float(np.mean(vals))
-        lo, hi = bootstrap_mean_ci(vals, seed=0)
-        out[k] = {"seeds": [int(r["seed"]) for r in rs], "values": vals, "mean": m, "lo": lo,
-                  "hi": hi, "unstable": sum(int(r["unstable"]) for r in rs), "n": len(rs)}
-    return out
-
-
-def _shared_limits(cond: dict[tuple, dict[str, Any]]) -> tuple[bool, tuple[float, float]]:
-    """One y scale for every topology's figure (log when the means span > 100x), so the two
-    topologies can be compared by eye."""
-    allv = [v for d in cond.values() for v in (d["mean"], d["lo"], d["hi"]) if v > 0]
-    if not allv:
-        return False, (0.0, 1.0)
-    lo, hi = min(allv), max(allv)
-    logy = max(d["mean"] for d in cond.values()) / max(min(d["mean"] for d in cond.values()
-                                                          if d["mean"] > 0), 1e-300) > 100
-    if logy:
-        return True, (lo / 1.5, hi * 1.5)
-    return False, (0.0, hi * 1.08)
-
-
-def plot_error_vs_delay(rows: list[dict[str, str]], out: Path) -> list[Path]:
-    """``error_vs_delay_<topology>.png``: mean final error vs delay per method (one panel per
-    jitter x loss), with :data:`CI_METHOD` intervals; hollow markers where most seeds went
-    unstable. Every topology's figure has the same y scale and limits."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    cond = condition_means(rows)
-    logy, ylim = _shared_limits(cond)
-    delays = sorted({float(k[3]) for k in cond})
-    pad = 0.04 * (delays[-1] - delays[0] or 1.0) if delays else 1.0
-    n_min = min((d["n"] for d in cond.values()), default=0)
-    paths = []
-    for topo in sorted({k[1] for k in cond}, key=lambda t: TOPOLOGIES.index(t) if t in TOPOLOGIES else 9):
-        keys = [k for k in cond if k[1] == topo]
-        panels = sorted({(float(k[4]), float(k[5])) for k in keys})
-        fig, axes = plt.subplots(1, len(panels), figsize=(6.5 * len(panels), 4.5), squeeze=False)
-        series = sorted({(k[0], k[2]) for k in keys},
-                        key=lambda s: (s[0], METHODS.index(s[1]) if s[1] in METHODS else 9))
-        for ax, (jit, loss) in zip(axes[0], panels, strict=True):
-            for i, (tr, m) in enumerate(series):
-                ks = sorted((k for k in keys if k[0] == tr and k[2] == m and float(k[4]) == jit
-                             and float(k[5]) == loss), key=lambda k: float(k[3]))
-                if not ks:
-                    continue
-                x = np.array([float(k[3]) for k in ks])
-                y = np.array([cond[k]["mean"] for k in ks])
-                lo = np.array([cond[k]["lo"] for k in ks])
-                hi = np.array([cond[k]["hi"] for k in ks])
-                color = f"C{METHODS.index(m) if m in METHODS else i}"
-                label = m if tr == "lockstep" else f"{m} ({tr})"
-                ax.errorbar(x, y, yerr=[y - lo, hi - y], fmt="-" if tr == "lockstep" else ":",
-                            color=color, capsize=3, label=label)
-                bad = np.array([cond[k]["unstable"] * 2 > cond[k]["n"] for k in ks])
-                ax.plot(x[~bad], y[~bad], "o", color=color, ms=5)
-                ax.plot(x[bad], y[bad], "o", mfc="none", color=color, ms=7)
-            if logy:
-                ax.set_yscale("log")
-            ax.set_ylim(*ylim)
-            if delays:
-                ax.set_xlim(delays[0] - pad, delays[-1] + pad)
-            ax.set_xlabel("one-way delay (ms)")
-            ax.set_ylabel("mean final error (mm)")
-            ax.set_title(f"topology {topo}: jitter {jit:g} ms, loss {loss:g}")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=8)
-        import textwrap
-
-        few = (f" Only {n_min} seed(s) per point: the CI is indicative (fewer than "
-               f"{MIN_CI_GROUPS})." if n_min < MIN_CI_GROUPS else "")
-        text = (f"Final error vs delay: mean over seeds; bars: {CI_METHOD}.{few} Hollow: most "
-                f"seeds unstable (max error > {UNSTABLE_MM:g} mm). Same y scale for every topology.")
-        fig.suptitle(textwrap.fill(text, width=int(95 * len(panels))), fontsize=8)
-        fig.tight_layout()
-        p = out / f"error_vs_delay_{topo}.png"
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
-        paths.append(p)
-    return paths
+__all__ = ["CI_METHOD", "ERROR_FIELDS", "FLOAT_AXES", "GRIDS", "KEY_FIELDS", "METRIC_FIELDS",
+           "RESULT_FIELDS", "TOPOLOGIES", "TRANSPORTS", "ZENOH_METHODS", "Grid", "GridError",
+           "ResultsStore", "cell_name", "condition_means", "load_grid", "matches",
+           "network_overrides", "norm_key", "parse_filter", "plot_error_vs_delay", "read_rows",
+           "run_zenoh_cell", "sort_key", "sweep"]
 
 
 if __name__ == "__main__":  # ``python -m experiments.sweep``: a shim onto the command line

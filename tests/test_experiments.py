@@ -406,7 +406,9 @@ def test_sweep_intervals_never_go_below_zero_and_topologies_share_a_scale() -> N
             for i, v in enumerate(np.array(vals) * scale)]
     cond = sw.condition_means(rows)
     assert all(d["lo"] >= min(d["values"]) >= 0 and d["hi"] <= max(d["values"]) for d in cond.values())
-    logy, (y0, y1) = sw._shared_limits(cond)
+    from experiments.sweep_plot import _shared_limits
+
+    logy, (y0, y1) = _shared_limits(cond)
     assert logy and all(y0 <= d["lo"] and d["hi"] <= y1 for d in cond.values())
 
 
