@@ -218,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--algos", default=",".join(ALGOS))
     ap.add_argument("--conditions", default="nominal,mass_x2,tau_x2,loop_50")
     ap.add_argument("--setpoints", type=int, default=40, help="setpoints per evaluation run")
-    ap.add_argument("--steps", type=int, default=100, help="steps per training episode")
+    ap.add_argument("--steps", type=int, default=50,
+                    help="steps per training episode (the adaptive scenario's 50)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--timing-steps", type=int, default=2000)
     ap.add_argument("--json", type=Path, help="also write the results here")
