@@ -101,6 +101,8 @@ class Plant:
         self._u_x_max = params.axial.force_limit
         self._u_th_max = params.rotation_axis.force_limit
         self._rest_state: np.ndarray | None = None
+        #: Motor commands refused because a value was not finite (see :meth:`apply`).
+        self.nonfinite_commands = 0
         self._path = None
         if params.flexible is not None:
             self._init_catheter()
@@ -158,9 +160,14 @@ class Plant:
 
     # -- commands --------------------------------------------------------------------------
     def apply(self, axial_force: float, rotation_torque: float) -> None:
-        """Command both motors (N, N m). Saturates at the actuator limits; non-finite -> 0."""
-        ux = axial_force if axial_force == axial_force else 0.0  # NaN guard without a call
-        ut = rotation_torque if rotation_torque == rotation_torque else 0.0
+        """Command both motors (N, N m). Saturates at the actuator limits; a non-finite command
+        (NaN, +-inf) drives that motor with 0 and is counted in :attr:`nonfinite_commands` (the
+        fault suite reads it: nothing upstream may let one through)."""
+        ux, ut = axial_force, rotation_torque
+        if ux - ux != 0.0 or ut - ut != 0.0:  # NaN or inf (inf - inf is NaN) without a call
+            self.nonfinite_commands += 1
+            ux = ux if ux - ux == 0.0 else 0.0
+            ut = ut if ut - ut == 0.0 else 0.0
         lim = self._u_x_max
         self._ctrl[0] = lim if ux > lim else (-lim if ux < -lim else ux)
         lim = self._u_th_max

@@ -102,4 +102,5 @@ class DeviceNode:
         return self._decode.rejects
 
     def summary(self) -> dict[str, Any]:
-        return {**self.stats, "rejects": self.rejects, "measurements": self._seq}
+        return {**self.stats, "rejects": self.rejects, "measurements": self._seq,
+                "nonfinite_commands": self.plant.nonfinite_commands}

@@ -169,6 +169,7 @@ class SlaveNode:
             "gains_rejected": 0,
             "commands": 0,
             "fallbacks": 0,
+            "states_sent": 0,
         }
         #: One-way latency (receiver clock - sender clock, s) of each valid setpoint received.
         self.latencies: list[float] = []
@@ -323,6 +324,7 @@ class SlaveNode:
         if ticks % self.state_every == 0:
             st = self.state(now)
             self.bus.publish(self.keys.state, st.encode())
+            self.stats["states_sent"] += 1
             if self.telemetry is not None:
                 self._log(st, now)
         if ticks % self.status_every == 0:
@@ -402,4 +404,7 @@ class SlaveNode:
             "events": [[t, e] for t, e in self.events[-200:]],
             "gains_axial": list(self.core.pid_axial.gains.as_tuple()),
             "mode": self._mode,
+            # motor commands the plant refused as non-finite (None: the plant is elsewhere)
+            "nonfinite_commands": (self.core.plant.nonfinite_commands if self.core.has_plant
+                                   else None),
         }

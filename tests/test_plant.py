@@ -103,8 +103,12 @@ def test_actuator_saturates_at_force_limit_and_ignores_nan():
     plant.apply(1e6, -1e6)
     assert plant.data.ctrl[0] == p.axial.force_limit
     assert plant.data.ctrl[1] == -p.rotation_axis.force_limit
+    assert plant.nonfinite_commands == 0
     plant.apply(float("nan"), float("nan"))
     assert plant.data.ctrl[0] == 0.0 and plant.data.ctrl[1] == 0.0
+    plant.apply(float("inf"), 0.5)  # an infinite command is a fault too, not full force
+    assert plant.data.ctrl[0] == 0.0 and plant.data.ctrl[1] == 0.5
+    assert plant.nonfinite_commands == 2
 
 
 def test_motor_lag_is_first_order_with_its_time_constant():
