@@ -5,7 +5,10 @@ it steps :class:`net.node.Node` objects on absolute deadlines until a signal or 
 
 ``Pacer`` never sleeps "one period" in a loop (drift accumulates): tick k is due at
 ``t0 + k * period`` and the pacer sleeps until then. It records how late each wake-up was and
-counts deadline misses: a tick that finishes after the next period has begun.
+counts deadline misses: a tick that finishes after the next period has begun. Consecutive
+misses form a *burst* (a stall: the loop was off the CPU, or one tick took long); the pacer
+counts the bursts and keeps the longest, since one 50 ms stall and fifty scattered late ticks
+are the same miss rate but not the same fault.
 
 ``configure_realtime`` puts the calling thread under ``SCHED_FIFO`` when the process may (as
 ros2_control's control node does), falling back to normal scheduling with a warning.
@@ -125,6 +128,9 @@ class Pacer:
         self._due = self.t0
         self._counted_from = 0
         self._counted_since = self._last_done = self.t0
+        self._run = 0  # consecutive misses so far
+        self.miss_bursts = 0
+        self.miss_burst_max = 0
 
     def wait(self) -> float:
         """Sleep until the next tick is due; return the clock reading at wake-up."""
@@ -144,11 +150,18 @@ class Pacer:
         self._last_done = now = self.clock()
         if now > self._due + self.period:
             self.misses += 1
+            self._run += 1
+            if self._run == 1:
+                self.miss_bursts += 1
+            if self._run > self.miss_burst_max:
+                self.miss_burst_max = self._run
+        elif self._run:
+            self._run = 0
 
     def reset_stats(self) -> None:
         """Forget the lateness and misses so far (e.g. after a warm-up); ticks keep counting."""
         self._lateness = []
-        self.misses = 0
+        self.misses = self.miss_bursts = self.miss_burst_max = self._run = 0
         self._counted_from = self.ticks
         self._counted_since = self.clock()
 
@@ -159,6 +172,8 @@ class Pacer:
             "ticks": counted,
             "deadline_misses": self.misses,
             "miss_rate": self.misses / counted if counted else 0.0,
+            "miss_bursts": self.miss_bursts,
+            "miss_burst_max": self.miss_burst_max,
             "rate_hz": counted / max(self._last_done - self._counted_since, 1e-9),
             "lateness_us_p50": float(np.percentile(lat, 50) * 1e6),
             "lateness_us_p99": float(np.percentile(lat, 99) * 1e6),

@@ -34,6 +34,27 @@ def test_pacer_uses_absolute_deadlines_without_drift():
     assert all(w == pytest.approx(k * 1e-3) for k, w in enumerate(wakes) if k % 10 not in (1, 2))
 
 
+def test_pacer_counts_consecutive_misses_as_one_burst():
+    clock = [0.0]
+
+    def sleep(dt):
+        clock[0] += dt
+
+    p = Pacer(0.001, clock=lambda: clock[0], sleep=sleep)
+    for k in range(1000):
+        p.wait()
+        # one 50 ms stall at tick 100 (the loop was off the CPU), one slow tick at tick 500
+        clock[0] += 0.050 if k == 100 else (0.0015 if k == 500 else 0.0004)
+        p.done()
+    st = p.stats()
+    # the stall: its own tick and every tick until the loop has caught up (49 ms behind,
+    # 0.6 ms gained per 0.4 ms tick: 81 more) are late, one burst; the slow tick: another
+    assert st["miss_bursts"] == 2 and st["miss_burst_max"] == 82, st
+    assert p.misses == 83
+    p.reset_stats()
+    assert p.stats()["miss_bursts"] == p.stats()["miss_burst_max"] == 0
+
+
 def test_pacer_rejects_bad_period():
     with pytest.raises(ValueError, match="period"):
         Pacer(0.0)
