@@ -29,6 +29,12 @@ What happens to one offered message, in this order (names as in ``tc netem``):
 
 Messages are released in release-time order, ties in offer order (stable).
 
+**When** (``active``): windows ``[start, end)`` of the receiver's clock (counted from the
+channel's time origin, like ``outages``) in which steps 2-5 and 7 apply; a message offered
+outside them passes at once (outages still drop). Empty (the default): always. So a fault
+can start and end during a run - loss bursts switched on and off, a delay that goes away -
+and its recovery be timed from its end, the same in both runners.
+
 **The link's transport** (``link``) decides what a lost message becomes:
 
 * ``"udp"`` (default): it is gone, as above: a datagram link (Zenoh over UDP) loses the message
@@ -84,13 +90,13 @@ def _check_float(name: str, value: Any, lo: float, hi: float, unit: str = "") ->
     return out
 
 
-def _check_outages(value: Any) -> tuple[tuple[float, float], ...]:
+def _check_outages(value: Any, name: str = "outages") -> tuple[tuple[float, float], ...]:
     expected = "a sequence of (start_s, end_s) pairs of finite floats with start < end"
     if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
-        raise ValueError(f"Impairments.outages = {value!r}: expected {expected}")
+        raise ValueError(f"Impairments.{name} = {value!r}: expected {expected}")
     out = []
     for i, window in enumerate(value):
-        where = f"Impairments.outages[{i}] = {window!r}"
+        where = f"Impairments.{name}[{i}] = {window!r}"
         try:
             start, end = window
             start, end = float(start), float(end)
@@ -146,6 +152,10 @@ class Impairments:
                           "those in flight (netem's reorder)")
     outages: tuple[tuple[float, float], ...] = _doc((), "s", "windows [start, end) of the "
                                                     "receiver's clock in which nothing arrives")
+    active: tuple[tuple[float, float], ...] = _doc((), "s", "windows [start, end) of the "
+                                                   "receiver's clock in which delay, jitter, "
+                                                   "loss, duplication and reordering apply "
+                                                   "(empty: always)")
     link: str = _doc("udp", "", "transport: udp (a lost message is gone) or tcp (a lost message "
                      "arrives retransmit_s late; a lost retransmission waits rto_s, doubling, "
                      "and holds back those behind it)")
@@ -182,6 +192,7 @@ class Impairments:
         ):
             put(name, _check_float(name, getattr(self, name), 0.0, 1.0))
         put("outages", _check_outages(self.outages))
+        put("active", _check_outages(self.active, "active"))
         if self.link not in LINKS:
             raise ValueError(f"Impairments.link = {self.link!r}: expected one of "
                              + ", ".join(repr(k) for k in LINKS))
@@ -210,7 +221,7 @@ class Impairments:
             ...
             ValueError: Impairments: unknown key(s) 'delay'; allowed: delay_s, jitter_s, \
 jitter_dist, pareto_shape, loss, ge_p_good_to_bad, ge_p_bad_to_good, ge_loss_bad, \
-ge_loss_good, duplicate, reorder, outages, link, retransmit_s, rto_s
+ge_loss_good, duplicate, reorder, outages, active, link, retransmit_s, rto_s
         """
         if not isinstance(mapping, Mapping):
             raise ValueError(f"Impairments: expected a mapping, got {mapping!r}")
@@ -235,6 +246,7 @@ ge_loss_good, duplicate, reorder, outages, link, retransmit_s, rto_s
         """
         out = asdict(self)
         out["outages"] = [list(w) for w in self.outages]
+        out["active"] = [list(w) for w in self.active]
         return out
 
     @property
@@ -382,6 +394,9 @@ class Channel:
         if self._in_outage(now):
             self.dropped_outage += 1
             return
+        if imp.active and not self._in(imp.active, now):
+            self._pass(payload, now)
+            return
         rng = self._rng
         lost = False
         if imp.ge_enabled:
@@ -463,6 +478,14 @@ class Channel:
         heapq.heappush(self._heap, (at, self._order, payload))
         self._order += 1
 
+    def _pass(self, payload: bytes, now: float) -> None:
+        """Outside the active windows: delivered at once (a ``tcp`` link still in order)."""
+        at = max(now, self._last_release) if self._stream else now
+        if self._stream:
+            self._last_release = at
+        heapq.heappush(self._heap, (at, self._order, payload))
+        self._order += 1
+
     def _sample_delay(self) -> float:
         imp = self.impairments
         if imp.jitter_s == 0.0:
@@ -479,5 +502,8 @@ class Channel:
         outages = self.impairments.outages
         if not outages:
             return False
-        t -= self.time_origin  # outage windows count from the run's start on the receiver clock
-        return any(start <= t < end for start, end in outages)
+        return self._in(outages, t)
+
+    def _in(self, windows: tuple[tuple[float, float], ...], t: float) -> bool:
+        t -= self.time_origin  # windows count from the run's start on the receiver clock
+        return any(start <= t < end for start, end in windows)

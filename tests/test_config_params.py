@@ -18,6 +18,7 @@ from cathlab.cli import main
 from cathlab.cli.scenario import portable
 from cathlab.scenario import TABLES, describe, load_scenario, load_scenario_text, resolve_scenario
 from conftest import SCENARIOS
+from net import Impairments
 from procs import ROOT
 
 CSV = "time_s,position_mm\n0.0,0.0\n0.5,0.1\n1.0,0.05\n"
@@ -71,7 +72,7 @@ def test_config_prints_every_table_and_loads_back_as_the_same_scenario(case, tmp
     assert set(data["plant"]["axial"]) == {f.name for f in fields(scenario.plant.axial)}
     assert set(data["safety"]) >= {f.name for f in fields(scenario.safety) if "range" in f.metadata}
     for d in ("master_to_slave", "slave_to_master", "tuner_to_slave", "slave_to_tuner"):
-        assert len(data["network"][d]) == 12, d
+        assert set(data["network"][d]) == {f.name for f in fields(Impairments)}, d
     assert {"gain_min", "gain_max", "period_s", "name"} <= set(data["tuner"])
     assert ("train" in data) == (scenario.train is not None)
     if case == "train":

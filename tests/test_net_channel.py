@@ -342,3 +342,21 @@ def test_tcp_link_is_seeded() -> None:
 def test_link_settings_are_validated(kw: dict, msg: str) -> None:
     with pytest.raises(ValueError, match=msg):
         Impairments(**kw)
+
+
+def test_impairments_apply_only_inside_their_active_windows():
+    """A fault that starts and ends during a run: loss switched on for [1, 2) s, off again."""
+    ch = Channel(Impairments(loss=1.0, active=[[1.0, 2.0]]), seed=0, time_origin=10.0)
+    for t in (10.5, 11.0, 11.5, 12.0, 12.5):
+        ch.offer(f"{t}".encode(), t)
+    assert ch.release(13.0) == [b"10.5", b"12.0", b"12.5"] and ch.dropped_loss == 2
+    # a delay that goes away: what is sent after the window overtakes what is still in flight
+    # on a datagram link, and waits behind it on a stream (tcp) link
+    for link in ("udp", "tcp"):
+        ch = Channel(Impairments(delay_s=0.5, active=[[0.0, 1.0]], link=link), seed=0)
+        ch.offer(b"b", 0.9)
+        ch.offer(b"late", 1.1)
+        assert ch.release(1.2) == ([b"late"] if link == "udp" else []), link
+        assert ch.release(1.4) == ([b"b"] if link == "udp" else [b"b", b"late"]), link
+    with pytest.raises(ValueError, match=r"Impairments.active\[0\] = \(2, 1\)"):
+        Impairments(active=[(2, 1)])
