@@ -118,9 +118,12 @@ def run_slave(scenario: Scenario, net: NetOptions, rec: RecordOptions, *,
 # -- master --------------------------------------------------------------------------------
 def run_master(scenario: Scenario, net: NetOptions, rec: RecordOptions, *,
                duration: float | None = None, keyboard: bool = False, step_mm: float = 0.05,
-               step_deg: float = 5.0, wait_slave: float = 10.0) -> int:
+               step_deg: float = 5.0, wait_slave: float = 10.0,
+               source_origin: float | None = None) -> int:
     """The operator side: setpoints out, the operator's metrics from the probe (and, with the
-    PID beside the master, the PID itself)."""
+    PID beside the master, the PID itself). The source's t = 0 is ``source_origin`` on the
+    monotonic clock (default: the start of the master's loop); ``duration`` counts from the
+    start either way."""
     scenario = net.apply(scenario, "master")
     sender = net.sender or f"master-{os.getpid()}"
     keys = _keys(scenario, net)
@@ -135,14 +138,15 @@ def run_master(scenario: Scenario, net: NetOptions, rec: RecordOptions, *,
         source = scenario.source()
         run_s = scenario.duration(source) if duration is None else duration
     try:
-        return _master(scenario, net, rec, source, kb, run_s, sender, keys, wait_slave)
+        return _master(scenario, net, rec, source, kb, run_s, sender, keys, wait_slave,
+                       source_origin)
     finally:
         if kb is not None:
             kb.restore()
 
 
 def _master(scenario: Scenario, net: NetOptions, rec: RecordOptions, source, kb, run_s: float,
-            sender: str, keys: Keys, wait_slave: float) -> int:
+            sender: str, keys: Keys, wait_slave: float, source_origin: float | None) -> int:
     from master.metrics import Probe
     from master.node import MasterNode
 
@@ -158,28 +162,30 @@ def _master(scenario: Scenario, net: NetOptions, rec: RecordOptions, source, kb,
             log.warning("no slave matched %s within %.1f s; sending anyway", wait_on, wait_slave)
         pacer = Pacer(period)
         origin = _origin(rec)
+        t0 = pacer.t0 if source_origin is None else source_origin
+        late = pacer.t0 - t0  # source time at this master's start
         master = MasterNode(source, bus, keys, sender=sender,
-                            publish_hz=scenario.master.publish_hz, t0=pacer.t0,
+                            publish_hz=scenario.master.publish_hz, t0=t0,
                             state_channel=(None if networked else
                                            channel_for(scenario, "slave_to_master",
                                                        scenario.seed, origin)),
                             telemetry=tel, time_origin=rec.time_origin)
-        probe = Probe(bus, keys, t0=pacer.t0, period=1.0 / scenario.network.state_hz)
+        probe = Probe(bus, keys, t0=t0, period=1.0 / scenario.network.state_hz)
         nodes = [master, probe]
         if networked:
             nodes.insert(1, _controller(scenario, bus, keys, sender, origin, tel, rec))
         # Run a little past the end so the states of the last moments (sent before the end,
         # still in flight) are in; the metrics only use samples up to the duration.
         grace = 0.3 + 2.0 * scenario.network.slave_to_master.delay_s
-        end = {"s": run_s}
+        end = {"s": late + run_s}
         last_line = [0.0]
 
         def on_tick(now: float) -> bool | None:
             if kb is None:
                 return None
-            kb.poll(now - pacer.t0)
+            kb.poll(now - t0)
             if kb.quit:
-                end["s"] = now - pacer.t0
+                end["s"] = now - t0
                 return False
             if now - last_line[0] > 0.1:
                 last_line[0] = now
@@ -190,7 +196,8 @@ def _master(scenario: Scenario, net: NetOptions, rec: RecordOptions, source, kb,
                           pacer=pacer)
         token.undeclare()
     summary: dict = {"role": "master", "id": sender, **master.summary(), **stats}
-    windows = source.windows()
+    # a master that joined a trajectory late measures the windows it saw from their start
+    windows = [w for w in source.windows() if w[0] >= late - 1e-9]
     if kb is not None and (not windows or windows[-1][1] < end["s"]):
         windows.append((windows[-1][1] if windows else 0.0, end["s"]))  # the last target
     try:

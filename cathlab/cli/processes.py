@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import time
 from pathlib import Path
 
 from cathlab.cli.common import int_in, load, scenario_args
@@ -56,9 +57,13 @@ def cmd_master(args: argparse.Namespace) -> int:
     from cathlab.processes import run_master
 
     scenario, net, rec = _process(args, "master")
+    origin = args.source_origin
+    if origin is not None and not (math.isfinite(origin) and origin <= time.monotonic()):
+        raise UsageError(f"--source-origin {origin!r}: expected a finite time (s, on the "
+                         f"monotonic clock) not after now ({time.monotonic():.3f})")
     return run_master(scenario, net, rec, duration=args.duration,
                       keyboard=args.input == "keyboard", step_mm=args.step_mm,
-                      step_deg=args.step_deg, wait_slave=args.wait_slave)
+                      step_deg=args.step_deg, wait_slave=args.wait_slave, source_origin=origin)
 
 
 def cmd_tuner(args: argparse.Namespace) -> int:
@@ -135,6 +140,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                             help="keyboard: mm per Up/Down press (default 0.05)")
             sp.add_argument("--step-deg", type=float, default=5.0,
                             help="keyboard: degrees per Left/Right press (default 5)")
+            sp.add_argument("--source-origin", type=float, metavar="T",
+                            help="monotonic-clock time that is t = 0 of the setpoint source "
+                                 "(default: this master's start); a master restarted with its "
+                                 "predecessor's origin resumes the same trajectory")
         if role in ("master", "tuner"):
             sp.add_argument("--wait-slave", type=float, default=10.0, metavar="S",
                             help="wait up to S seconds for a slave before starting (default 10)")
