@@ -18,7 +18,7 @@ from cathlab.cli import main
 from cathlab.cli.scenario import portable
 from cathlab.scenario import TABLES, describe, load_scenario, load_scenario_text, resolve_scenario
 from conftest import SCENARIOS
-from net import Impairments
+from net.channel import Impairments
 from procs import ROOT
 
 CSV = "time_s,position_mm\n0.0,0.0\n0.5,0.1\n1.0,0.05\n"
