@@ -29,12 +29,17 @@ class Proc:
     """One ``python -m cathlab ROLE ...`` child with its output in files."""
 
     def __init__(self, role: str, args: list[str], workdir: Path, name: str | None = None,
-                 module: str = "cathlab") -> None:
+                 module: str = "cathlab", *, prefix: list[str] = (),
+                 launcher: list[str] | None = None) -> None:
+        """``prefix`` runs it elsewhere (``ip netns exec NS``, which execs: the pid is the
+        node's); ``launcher`` replaces ``python -m MODULE ROLE`` (e.g. a test's wrapper)."""
         self.role = role
         self.name = name or role
         self.out = workdir / f"{self.name}.out"
         self.err = workdir / f"{self.name}.err"
-        cmd = [sys.executable, "-m", module, *([role] if module == "cathlab" else []), *args]
+        head = launcher if launcher is not None else [
+            sys.executable, "-m", module, *([role] if module == "cathlab" else [])]
+        cmd = [*prefix, *head, *args]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.proc = subprocess.Popen(cmd, stdout=self.out.open("w"), stderr=self.err.open("w"),
                                      stdin=subprocess.DEVNULL, cwd=ROOT, env=env)
