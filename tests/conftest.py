@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from fault_fixtures import fault_run  # noqa: F401  (the fault suites' runs)
 
 from leaks import no_process_left_behind  # noqa: F401  (session-wide: nothing left running)
 from sim import PlantParams, SensorParams
@@ -96,3 +97,15 @@ def nothing_left_behind():
     left = {k: sorted(after[k] - before.get(k, set())) for k in after}
     left = {k: v for k, v in left.items() if v}
     assert not left, f"the tests left this behind: {left}"
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    """``make reliability``: RELIABILITY.md from the fault suites' rows (tests/fault_report.py)."""
+    out = os.environ.get("CATHLAB_RELIABILITY_REPORT")
+    if not out:
+        return
+    import sys
+
+    report = sys.modules.get("fault_report")
+    if report is not None and report.REPORT:
+        report.write_report(Path(out), report.REPORT, report.BROKEN)

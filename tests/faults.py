@@ -1,273 +1,362 @@
-"""The fault-injection harness: a real router, slave, tuner and master, a fault, and the figures.
+"""The fault-injection harness: a real router, slave, tuner and master, a fault, and its schedule.
 
-One :class:`FaultRun` starts the four processes on loopback, holds the carriage at a constant
-target, watches the slave's state and safety events from a separate Zenoh session, injects one
-fault, and reports what the slave did: the modes it went through, the largest excursion from
-the target, the time to detect the fault and to recover, the deadline-miss rate, and checks that
-hold for every case (no crash, no NaN, position within limits, no stale setpoint applied).
+A :class:`FaultRun` starts the four processes on loopback or each on its own network-namespace
+host (:mod:`cathlab.hosts`; the router on the hub, the slave's link over TCP or UDP), with the
+carriage tracking a moving target (a 0.2 Hz sine, 0.2-0.8 mm), and an independent observer
+(``tests/fault_monitor.py``) on the router's host. A case calls the fault methods (kill, pause,
+cut a link, kernel loss bursts, a bandwidth limit, hostile traffic, ...), each of which acts on
+the real processes and links and also writes what it did into a :class:`reference.Schedule`;
+:meth:`FaultRun.finish` stops everything and hands the observations, the schedule and the
+lockstep reference to :mod:`fault_figures`.
+
+Every time is on the monotonic clock, shared by all processes and namespaces of the machine;
+the schedule is in source time (s since :attr:`FaultRun.origin`, the master's
+``--source-origin``), the clock of the lockstep reference.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
-import threading
+import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
+from reference import Schedule
 
-from net import State, Status, decode
-from procs import ROOT, Cluster
+from procs import Cluster, Proc, unique_domain
 
-SCENARIO = str(ROOT / "scenarios" / "constant.toml")
-TARGET_MM = 0.5
-# Gains near the optimal fixed PID (settles in ~1 s), so excursions measure the fault, not the
-# ringing of the paper's base gains.
-COMMON = ["--set", "setpoints.value_mm=0.5", "--set", "setpoints.duration_s=600",
-          "--set", "network.state_hz=200", "--set", "controller.axial.kp=1.0",
-          "--set", "controller.axial.ki=0.11", "--set", "controller.axial.kd=1.0"]
-
-#: Rows of the report, filled by the tests, written by conftest when asked to.
-REPORT: list[dict] = []
-
-
-@dataclass
-class Observed:
-    states: list[tuple[float, State]] = field(default_factory=list)
-    events: list[tuple[float, str]] = field(default_factory=list)
-    alive: list[tuple[float, str, bool]] = field(default_factory=list)
-    rejects: int = 0
+SCENARIO = "sine"
+#: The moving target (0.5 +- 0.3 mm at 0.2 Hz, so every fault meets a moving carriage) and gains
+#: near the optimal fixed PID, so excursions measure the fault, not the ringing of base gains.
+SETS = ["setpoints.offset_mm=0.5", "setpoints.amplitude_mm=0.3", "setpoints.freq_hz=0.2",
+        "setpoints.duration_s=300", "setpoints.window_s=1.0", "network.state_hz=200",
+        "controller.axial.kp=1.0", "controller.axial.ki=0.11", "controller.axial.kd=1.0"]
+ARGS = [a for s in SETS for a in ("--set", s)]
+#: Source time at which scheduled (channel-model) faults start: the processes are up by then.
+FAULT_AT = 14.0
+TESTS = Path(__file__).resolve().parent
+#: The directions a node's link carries towards the slave (what a cut of it removes).
+INTO_SLAVE = {"slave": ("master_to_slave", "tuner_to_slave"), "tuner": ("tuner_to_slave",),
+              "master": ("master_to_slave",), "router": ("master_to_slave", "tuner_to_slave")}
 
 
-class Monitor(threading.Thread):
-    """Collects states, safety events and liveliness changes with receive times."""
+class Loopback:
+    """The processes on this host's loopback, through one router (:class:`procs.Cluster`)."""
 
-    def __init__(self, cluster: Cluster) -> None:
-        super().__init__(daemon=True)
-        self.cluster = cluster
-        self.obs = Observed()
-        self.stop_flag = threading.Event()
-        self.ready = threading.Event()
+    name = "loopback"
 
-    def run(self) -> None:
-        keys = self.cluster.keys()
-        with self.cluster.bus() as bus:
-            states = bus.subscribe(keys.state)
-            status = bus.subscribe(keys.status("slave"))
-            watch = bus.watch_liveliness(keys.liveliness("*", "*"))
-            self.ready.set()
-            while not self.stop_flag.is_set():
-                now = time.monotonic()
-                for p in states.drain(now):
-                    try:
-                        self.obs.states.append((now, decode(p, State)))
-                    except ValueError:
-                        self.obs.rejects += 1
-                for p in status.drain(now):
-                    try:
-                        st = decode(p, Status)
-                    except ValueError:
-                        continue
-                    if st.note:
-                        self.obs.events.append((now, st.note))
-                for key, alive in watch.drain():
-                    self.obs.alive.append((now, key.split("/")[2], alive))
-                time.sleep(0.002)
+    def __init__(self, workdir: Path, link: str = "tcp") -> None:
+        if link != "tcp":
+            raise ValueError(f"link = {link!r}: loopback runs use tcp")
+        self.workdir = workdir
+        self.cluster = Cluster(workdir)
+        self.domain = self.cluster.domain
+        self.tool_endpoint = self.cluster.endpoint
+
+    def start(self, role: str, args: list[str], name: str, launcher: list[str] | None = None
+              ) -> Proc:
+        p = Proc(role, [*args, "--connect", self.cluster.endpoint, "--domain", self.domain],
+                 self.workdir, name, launcher=launcher)
+        self.cluster.procs.append(p)
+        return p
+
+    def tool(self, name: str, argv: list[str]) -> Proc:
+        p = Proc("tool", argv, self.workdir, name, launcher=[sys.executable])
+        self.cluster.procs.append(p)
+        return p
+
+    @property
+    def router(self) -> Proc:
+        return self.cluster.router
+
+    def restart_router(self, name: str) -> None:
+        self.cluster.procs.remove(self.cluster.router)
+        self.cluster.router = self.cluster.start("router", ["--listen", self.cluster.endpoint],
+                                                 name=name)
+
+    def close(self) -> None:
+        self.cluster.close()
+
+
+class OnHosts:
+    """Router, slave, tuner and master each on a network-namespace host of its own (the router
+    on the hub, listening on TCP and UDP), the slave's link over ``link``; the tools (monitor,
+    injector) on the router's host."""
+
+    def __init__(self, workdir: Path, link: str = "tcp") -> None:
+        from cathlab.hosts import Hosts
+
+        if link not in ("tcp", "udp"):
+            raise ValueError(f"link = {link!r}: expected 'tcp' or 'udp'")
+        self.name = f"hosts, slave over {link.upper()}"
+        self.workdir, self.link = workdir, link
+        self.hosts = Hosts(["slave", "tuner", "master"], net=234)
+        self.hosts.create()
+        self.domain = unique_domain()
+        self.tool_endpoint = "tcp/127.0.0.1:7447"
+        self.procs: list[Proc] = []
+        try:
+            self.router = self._router("router")
+        except BaseException:
+            self.close()
+            raise
+
+    def _router(self, name: str) -> Proc:
+        p = Proc("router", ["--listen", "tcp/0.0.0.0:7447", "--listen", "udp/0.0.0.0:7447"],
+                 self.workdir, name, prefix=self.hosts.prefix("router"))
+        self.procs.append(p)
+        p.wait_line(lambda d: d.get("state") == "up")
+        return p
+
+    def start(self, role: str, args: list[str], name: str, launcher: list[str] | None = None
+              ) -> Proc:
+        ep = self.hosts.hub_endpoint(role, proto=self.link if role == "slave" else "tcp")
+        p = Proc(role, [*args, "--connect", ep, "--domain", self.domain], self.workdir, name,
+                 prefix=self.hosts.prefix(role), launcher=launcher)
+        self.procs.append(p)
+        return p
+
+    def tool(self, name: str, argv: list[str]) -> Proc:
+        p = Proc("tool", argv, self.workdir, name, prefix=self.hosts.prefix("router"),
+                 launcher=[sys.executable])
+        self.procs.append(p)
+        return p
+
+    def restart_router(self, name: str) -> None:
+        self.router = self._router(name)  # same host, same addresses, same endpoints
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            try:
+                p.stop(timeout=10)
+            except AssertionError:
+                p.kill()
+        self.hosts.close()
 
 
 class FaultRun:
-    """Router + slave + tuner + master, one fault, the figures."""
+    """Router + slave + tuner + master (+ the observer), faults, and what they did.
 
-    def __init__(self, workdir: Path, *, slave_args: list[str] = (), master_args: list[str] = (),
-                 outage: tuple[float, float] | None = None):
-        self.cluster = Cluster(workdir)
-        self.t0 = time.monotonic()
-        self.slave_args = [*COMMON, *slave_args]
-        if outage is not None:  # master->slave outage window, seconds after t0
-            self.slave_args += ["--set", f"network.master_to_slave.outages=[[{outage[0]}, "
-                                f"{outage[1]}]]", "--time-origin", repr(self.t0)]
-        self.master_args = [*COMMON, *master_args]
-        self.monitor = Monitor(self.cluster)
-        self.monitor.start()
-        assert self.monitor.ready.wait(30)
-        self.slave = self.start("slave")
-        self.tuner = self.start("tuner")
-        self.master = self.start("master")
+    ``model``: channel-model fields per direction (windows in source time) that the real slave
+    applies from its start (``--set network.<direction>.<field>=...``) and the reference too.
+    ``slave_launcher`` replaces ``python -m cathlab slave`` (the broken slaves of the tests).
+    """
+
+    def __init__(self, workdir: Path, *, place: str = "loopback", link: str = "tcp",
+                 model: dict[str, dict] | None = None, slave_launcher: list[str] | None = None,
+                 ) -> None:
+        self.workdir = workdir
+        self.origin = time.monotonic()
+        self.schedule = Schedule(model={d: dict(f) for d, f in (model or {}).items()})
+        self.slave_sets = [a for d, f in (model or {}).items() for k, v in f.items()
+                           for a in ("--set", f"network.{d}.{k}={json.dumps(v)}")]
+        self.slave_launcher = slave_launcher
+        (workdir / "run.json").write_text(json.dumps({"origin": self.origin}))  # for a post-mortem
+        self.place = (Loopback if place == "loopback" else OnHosts)(workdir, link)
+        self.link = link
         self.t_fault: float | None = None
-        self.t_recover_from: float | None = None
+        self.t_end: float | None = None
         self.restarted: dict[str, int] = {}
+        self._open: dict[tuple[int, str], float] = {}
+        self.procs: dict[str, Proc] = {}
+        self.killed: list[Proc] = []
+        try:
+            self.monitor = self.place.tool("monitor", [str(TESTS / "fault_monitor.py"),
+                                                       self.place.tool_endpoint,
+                                                       self.place.domain,
+                                                       str(workdir / "monitor.jsonl")])
+            self.monitor.wait_line(lambda d: d.get("state") == "ready")
+            for role in ("slave", "tuner", "master"):
+                self.procs[role] = self._start(role, role)
+        except BaseException:
+            self.place.close()
+            raise
 
-    def start(self, role: str, name: str | None = None):
-        args = {"slave": self.slave_args, "master": self.master_args}.get(role, COMMON)
-        return self.cluster.start(role, [SCENARIO, *args], name=name)
+    # -- processes -------------------------------------------------------------------------
+    def _start(self, role: str, name: str) -> Proc:
+        common = [SCENARIO, *ARGS, "--time-origin", repr(self.origin)]
+        extra = {"slave": self.slave_sets,
+                 "master": ["--source-origin", repr(self.origin), "--duration", "600"],
+                 "tuner": ["--tuner", "fixed"]}[role]
+        launcher = self.slave_launcher if role == "slave" else None
+        return self.place.start(role, [*common, *extra], name, launcher=launcher)
 
-    def proc(self, role: str):
-        return {"slave": self.slave, "tuner": self.tuner, "master": self.master,
-                "router": self.cluster.router}[role]
+    def proc(self, role: str) -> Proc:
+        return self.place.router if role == "router" else self.procs[role]
+
+    def now_s(self) -> float:
+        """Source time now (s since the origin)."""
+        return time.monotonic() - self.origin
+
+    def wait_until(self, t_s: float) -> None:
+        """Sleep until source time ``t_s`` (fails if that is already past: a slow start)."""
+        left = t_s - self.now_s()
+        assert left > 0, f"source time {t_s} s already past ({self.now_s():.1f} s): slow start"
+        time.sleep(left)
 
     def wait_running(self, timeout: float = 40.0) -> None:
-        """Until the slave has tracked the target within 0.01 mm for a whole second."""
+        """Until the slave has been running and tracking its target within 0.2 mm for 3 s
+        (past the transient of its start: a fault then meets the steady state)."""
+        from fault_figures import read_monitor
+
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             now = time.monotonic()
-            recent = [s for t, s in self.monitor.obs.states if t > now - 1.0]
-            if (len(recent) > 100 and all(s.mode == "running" for s in recent)
-                    and all(abs(s.x * 1e3 - TARGET_MM) < 0.01 for s in recent)):
+            recent = [s for s in read_monitor(self.workdir / "monitor.jsonl")["s"]
+                      if s["r"] > now - 3.0]
+            if (len(recent) > 450 and all(s["m"] == "running" for s in recent)
+                    and all(abs(s["x"] - s["sp"]) < 0.2e-3 for s in recent)):
                 return
-            time.sleep(0.05)
-        raise AssertionError("the system never reached its target; slave stderr:\n"
-                             + self.slave.err.read_text()[-2000:])
+            time.sleep(0.2)
+        raise AssertionError("the system never tracked its target; slave stderr:\n"
+                             + self.procs["slave"].err.read_text()[-2000:])
 
-    # -- faults ----------------------------------------------------------------------------
-    def mark_fault(self) -> None:
-        self.t_fault = time.monotonic()
+    # -- the fault's span --------------------------------------------------------------------
+    def begin(self) -> float:
+        """Mark the fault's start (the first mark counts); returns its source time."""
+        if self.t_fault is None:
+            self.t_fault = time.monotonic()
+        return self.t_fault - self.origin
 
+    def end(self) -> float:
+        """Mark the fault's end (the last mark counts); returns its source time."""
+        self.t_end = time.monotonic()
+        return self.t_end - self.origin
+
+    def _window(self, what: dict[str, list], key: str, start: bool) -> None:
+        """Open (``start``) or close a window of ``what[key]`` at the source time now."""
+        if start:
+            self._open[(id(what), key)] = self.now_s()
+        else:
+            what.setdefault(key, []).append((self._open.pop((id(what), key)), self.now_s()))
+
+    def _outage(self, role: str, start: bool) -> None:
+        for d in INTO_SLAVE[role]:
+            self._window(self.schedule.outages, d, start)
+
+    # -- faults ------------------------------------------------------------------------------
     def kill(self, role: str) -> None:
-        self.mark_fault()
-        p = self.proc(role).proc
-        os.kill(p.pid, signal.SIGKILL)
-        p.wait(timeout=10)
+        """SIGKILL ``role`` (the router: every link to the slave is down until restarted)."""
+        self.begin()
+        p = self.proc(role)
+        os.kill(p.proc.pid, signal.SIGKILL)
+        p.proc.wait(timeout=10)
+        if role == "router":
+            self._outage(role, True)
+        else:
+            self.killed.append(p)
+            self._window(self.schedule.down, role, True)
 
     def restart(self, role: str) -> None:
-        self.t_recover_from = time.monotonic()
-        n = self.restarted.get(role, 0) + 1
-        self.restarted[role] = n
+        """Start ``role`` afresh (a master resumes its trajectory: same source origin)."""
+        n = self.restarted[role] = self.restarted.get(role, 0) + 1
         if role == "router":
-            old = self.cluster.router
-            self.cluster.procs.remove(old)
-            self.cluster.router = self.cluster.start("router", ["--listen", self.cluster.endpoint],
-                                                     name=f"router{n}")
+            self._outage(role, False)
+            self.place.restart_router(f"router{n}")
         else:
-            setattr(self, role, self.start(role, name=f"{role}{n}"))
+            self._window(self.schedule.down, role, False)
+            self.procs[role] = self._start(role, f"{role}{n}")
+        self.end()
 
     def pause(self, role: str, seconds: float) -> None:
-        self.mark_fault()
-        p = self.proc(role).proc
-        os.kill(p.pid, signal.SIGSTOP)
+        """SIGSTOP ``role`` for ``seconds``, then SIGCONT (it catches up; a paused router is an
+        outage of every link)."""
+        self.begin()
+        pid = self.proc(role).proc.pid
+        os.kill(pid, signal.SIGSTOP)
+        if role == "router":
+            self._outage(role, True)
+        else:
+            self._window(self.schedule.stalls, role, True)
         time.sleep(seconds)
-        self.t_recover_from = time.monotonic()
-        os.kill(p.pid, signal.SIGCONT)
+        if role == "router":
+            self._outage(role, False)
+        else:
+            self._window(self.schedule.stalls, role, False)
+        os.kill(pid, signal.SIGCONT)
+        self.end()
 
-    # -- figures ---------------------------------------------------------------------------
-    def finish(self, case: str, settle_s: float = 5.0) -> dict:
+    def cut(self, spoke: str, seconds: float) -> None:
+        """Take ``spoke``'s link down for ``seconds`` (namespace hosts)."""
+        hosts = self.place.hosts
+        self.begin()
+        hosts.cut(spoke)
+        self._outage(spoke, True)
+        time.sleep(seconds)
+        self._outage(spoke, False)
+        hosts.restore(spoke)
+        self.end()
+
+    def loss_bursts(self, probability: float, *, bursts: int = 3, on_s: float = 2.0,
+                    off_s: float = 2.0) -> None:
+        """Kernel packet loss on the slave's link (iptables statistic, both ways, its link's
+        protocol), switched on for ``on_s`` and off for ``off_s``, ``bursts`` times. The
+        reference gets the channel model of that loss on the same windows (``link`` = the
+        link's transport: a lost TCP packet is a retransmission, a lost UDP one a lost message)."""
+        hosts = self.place.hosts
+        windows = []
+        self.begin()
+        for i in range(bursts):
+            hosts.set_loss("slave", probability, direction="both", proto=self.link)
+            a = self.now_s()
+            time.sleep(on_s)
+            hosts.clear_loss("slave")
+            windows.append([a, self.now_s()])
+            if i < bursts - 1:
+                time.sleep(off_s)
+        self.end()
+        for d in INTO_SLAVE["slave"]:
+            self.schedule.model.setdefault(d, {}).update(loss=probability, link=self.link,
+                                                         active=windows)
+
+    def rate(self, spoke: str, rate: str, seconds: float) -> None:
+        """A ``tbf`` bandwidth limit on ``spoke``'s link for ``seconds`` (the model has no
+        bandwidth: the reference is the unimpaired run)."""
+        hosts = self.place.hosts
+        self.begin()
+        hosts.set_rate(spoke, rate)
+        time.sleep(seconds)
+        hosts.clear_qdisc(spoke)
+        self.end()
+
+    def inject(self, kind: str, seconds: float = 3.0) -> dict:
+        """Hostile traffic from ``tests/fault_inject.py`` on the router's host; the fault spans
+        the injection (the reference: the run without it, which is what the slave must do)."""
+        tool = self.place.tool(f"inject-{kind}", [str(TESTS / "fault_inject.py"), kind,
+                                                  self.place.tool_endpoint, self.place.domain,
+                                                  repr(seconds)])
+        start = tool.wait_line(lambda d: d.get("state") == "start", timeout=30)
+        done = tool.wait_line(lambda d: d.get("state") == "done", timeout=60 + seconds)
+        assert tool.wait(timeout=30) == 0, tool.err.read_text()[-2000:]
+        self.t_fault, self.t_end = start["t"], done["t"]
+        return done
+
+    # -- the end -----------------------------------------------------------------------------
+    def finish(self, case: str, expect, settle_s: float = 5.0) -> dict:
+        """Let the system settle, stop it, and return the case's row (:mod:`fault_figures`)."""
+        from fault_figures import figures
+
         time.sleep(settle_s)
-        t_end = time.monotonic()  # events after this are the orderly shutdown, not the fault
-        alive_at_end = {r: self.proc(r).proc.poll() is None for r in ("slave", "tuner", "master")}
-        self.monitor.stop_flag.set()
-        self.monitor.join(timeout=10)
-        slave_summary = None
-        for p in [self.master, self.tuner, self.slave]:
-            p.stop()
-        slave_summary = self.slave.result()
-        self.cluster.close()
-        obs = self.monitor.obs
-        tf = self.t_fault
-        assert tf is not None
-        after = [(t, s) for t, s in obs.states if t >= tf]
-        xs = np.array([s.x for _, s in obs.states])
-        # What the slave did, from its own event log (a dead router also cuts the monitor off);
-        # a slave that was itself killed reports through its successor and the monitor.
-        events = [(t, e) for t, e in slave_summary.get("events", []) if tf <= t <= t_end]
-        if "slave" in self.restarted:
-            events = [(t, e) for t, e in obs.events if tf <= t <= t_end]
-        obs.events = events
-        modes = ["running"]
-        for _, e in events:
-            if " -> " in e:
-                modes.append(e.split(" -> ")[1].split(":")[0])
-        excursion = max((abs(s.x * 1e3 - TARGET_MM) for _, s in after), default=float("nan"))
-        detect = self._detect_time(case, obs, tf)
-        recover = self._recover_time(obs, self.t_recover_from or tf)
-        # stale setpoints never applied: the applied seq never goes back for one sender
-        seqs: dict[tuple[str, str | None], int] = {}
-        stale_applied = 0
-        for _, s in obs.states:  # per (slave, master) pair the applied seq never goes back
-            key = (s.sender, s.sp_sender)
-            if s.sp_seq >= 0 and s.sp_seq < seqs.get(key, -1):
-                stale_applied += 1
-            seqs[key] = max(seqs.get(key, -1), s.sp_seq)
-        row = {
-            "case": case,
-            "slave did": " -> ".join(modes),
-            "max excursion (mm)": excursion,
-            "detect (s)": detect,
-            "recover (s)": recover,
-            "deadline misses (%)": slave_summary["miss_rate"] * 100,
-            "slave alive": alive_at_end["slave"] or "slave" in self.restarted,
-            # every state the slave sent decoded (decoding refuses non-finite values) and
-            # carried finite positions and motor commands
-            "finite": bool(np.isfinite(xs).all())
-            and all(np.isfinite(s.ux) and np.isfinite(s.utheta) for _, s in obs.states),
-            "within limits": bool(np.abs(xs).max() <= 0.1 * 1.05) if len(xs) else False,
-            "stale applied": stale_applied,
-            "events": [e for t, e in obs.events if t >= tf][:6],
-        }
-        REPORT.append(row)
-        return row
+        t_stop = time.monotonic()
+        alive = self.procs["slave"].proc.poll() is None
+        for role in ("master", "tuner", "slave"):
+            try:
+                self.procs[role].stop(timeout=15)
+            except AssertionError:
+                alive = False
+        time.sleep(0.3)  # the last states reach the observer
+        self.monitor.stop(timeout=10)
+        self.place.close()
+        slaves = [p for p in self.place_procs() if p.role == "slave"]
+        return figures(self, case, expect, slaves=slaves, t_stop=t_stop, alive=alive)
 
-    def _detect_time(self, case: str, obs: Observed, tf: float) -> float:
-        role = case.split()[-1] if case.split()[-1] in ("master", "tuner", "slave", "router") else ""
-        if role == "slave":
-            for t, r, alive in obs.alive:
-                if t >= tf and r == "slave" and not alive:
-                    return t - tf
-            # No liveliness event seen (it can be lost when the router drops the dead link's
-            # declarations in a burst): the state stream's silence is the other signal a master
-            # or tuner has. Detected when no state came for 10 state periods.
-            last = max((t for t, _ in obs.states if t <= tf + 0.5), default=None)
-            return float("nan") if last is None else max(last + 0.05 - tf, 0.0)
-        keywords = {"tuner": "tuner lost"}.get(role, "watchdog")
-        for t, e in obs.events:
-            if t >= tf and keywords in e:
-                return t - tf
-        for t, s in obs.states:  # a state after the fault already showing the reaction
-            if t >= tf and s.mode in ("hold", "stopped"):
-                return t - tf
-        return float("nan")
+    def place_procs(self) -> list[Proc]:
+        procs = self.place.cluster.procs if isinstance(self.place, Loopback) else self.place.procs
+        return list(procs)
 
-    def _recover_time(self, obs: Observed, t0: float) -> float:
-        for t, s in obs.states:
-            if t >= t0 and s.mode == "running" and abs(s.x * 1e3 - TARGET_MM) < 0.02:
-                return t - t0
-        return float("nan")
+    def close(self) -> None:
+        """Leave nothing behind (also after a failed case)."""
+        self.place.close()
 
-
-def write_report(path: Path, rows: list[dict]) -> None:
-    """RELIABILITY.md: generated from the fault suite's rows, never typed by hand."""
-    cols = ["case", "slave did", "max excursion (mm)", "detect (s)", "recover (s)",
-            "deadline misses (%)", "finite", "within limits", "stale applied"]
-
-    def fmt(v):
-        if isinstance(v, float):
-            return "-" if not np.isfinite(v) else f"{v:.3f}"
-        if isinstance(v, bool):
-            return "yes" if v else "NO"
-        return str(v)
-
-    lines = [
-        "# Reliability",
-        "",
-        "Generated by `make reliability` (the fault-injection suite, `tests/test_faults.py`) on "
-        f"{time.strftime('%Y-%m-%d %H:%M', time.gmtime())} UTC; do not edit by hand.",
-        "",
-        "Each case runs a real router, slave, tuner and master on loopback, holds the carriage at "
-        f"{TARGET_MM} mm, injects the fault and watches the slave from another Zenoh session. "
-        "*detect*: fault to the slave's reaction (setpoint watchdog, tuner fallback) or, for the "
-        "slave itself, to its liveliness token disappearing; *recover*: restart (or end of the "
-        "fault) to tracking the target again within 0.02 mm. *max excursion*: largest distance "
-        "from the target after the fault (a killed slave restarts its simulated plant at rest at "
-        "0, hence 0.5 mm there). *deadline misses*: the slave's 1 kHz loop over the whole case "
-        "(a SIGSTOPped slave misses every tick of its pause, then catches up). Safety settings: "
-        "watchdog 0.5 s, controlled stop 2 s later, Zenoh lease 1 s, tuner timeout 3 s.",
-        "",
-        "| " + " | ".join(cols) + " |",
-        "|" + "---|" * len(cols),
-    ]
-    for r in rows:
-        lines.append("| " + " | ".join(fmt(r[c]) for c in cols) + " |")
-    lines += ["", "Safety events seen per case (first few):", ""]
-    for r in rows:
-        lines.append(f"- **{r['case']}**: " + ("; ".join(r["events"]) or "none"))
-    path.write_text("\n".join(lines) + "\n")
