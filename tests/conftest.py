@@ -25,7 +25,8 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config: pytest.Config) -> None:
     """The bad-input table, printed after the run (and written as markdown to
-    ``$CATHLAB_BAD_INPUT_TABLE`` when set)."""
+    ``$CATHLAB_BAD_INPUT_TABLE`` when set); the broken slaves' failed criteria."""
+    _broken_slaves_summary(terminalreporter)
     rows = config.stash.get(BAD_INPUT_TABLE, [])
     if not rows:
         return
@@ -41,6 +42,26 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config: pytest.Config)
         lines = ["| command line | exit | stderr (one line) |", "|---|---|---|"]
         lines += [f"| `{cell(a)}` | {s} | {cell(e)} |" for a, e, s in rows]
         Path(target).write_text("\n".join(lines) + "\n")
+
+
+def _broken_slaves_summary(terminalreporter) -> None:
+    """What each broken slave of tests/test_broken_slaves.py failed (shown even when it passed:
+    the test passes because its criterion failed)."""
+    import sys
+
+    report = sys.modules.get("fault_report")
+    if report is None or not report.BROKEN:
+        return
+    terminalreporter.section(f"broken slaves: {len(report.BROKEN)} criteria that must fail")
+    for b in report.BROKEN:
+        r = b["row"]
+        caught = "FAILS" if b["criterion"] in r["failed"] else "passes (not caught!)"
+        figs = (f"stale applied {r['stale applied']}, non-finite (system/injected/actuator) "
+                f"{report._cell(r, 'non-finite')}, detect {report._cell(r, 'detect (s)')} s, "
+                f"gains out of bounds {r['gains out of bounds']}")
+        terminalreporter.line(f"{b['broken']:<15} {r['case']!r}: criterion {b['criterion']!r} "
+                              f"{caught}; all failed: {', '.join(r['failed']) or 'none'}; "
+                              f"{figs}")
 
 
 @pytest.fixture
