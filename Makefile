@@ -34,7 +34,8 @@ lint: $(STAMP)
 
 # The fault-injection suite, writing RELIABILITY.md from its figures.
 reliability: $(STAMP)
-	CATHLAB_RELIABILITY_REPORT=$(CURDIR)/RELIABILITY.md $(BIN)/python -m pytest -q tests/test_faults.py
+	CATHLAB_RELIABILITY_REPORT=$(CURDIR)/RELIABILITY.md $(BIN)/python -m pytest -q -s \
+		tests/test_faults.py tests/test_faults_hosts.py tests/test_broken_slaves.py
 	@echo "wrote RELIABILITY.md"
 
 bench: $(STAMP)

@@ -159,10 +159,16 @@ def link_cut(run):
 def kernel_loss(run, link: str):
     r = run(place="hosts", link=link)
     r.loss_bursts(0.2)
-    # UDP: lost messages, seen in the slave's setpoint loss; TCP: retransmissions, no loss
-    detect = ("counter", "sl") if link == "udp" else None
+    # UDP: lost messages, seen in the slave's setpoint loss, or (seen here: the Zenoh UDP
+    # session drops at the first burst and comes back seconds after the last) nothing at all,
+    # seen by the watchdog; either sign within the first burst. TCP: retransmissions, no loss:
+    # late setpoints, a watchdog hold in some runs and not in others, so no sign is required.
+    detect = ("any", [("counter", "sl"), ("event", "watchdog")]) if link == "udp" else None
+    # a dropped UDP session returns only on the client's next reconnection attempt, which
+    # backs off while the loss lasts: seen 0.5-5 s after the last burst
+    recover = 8.0 if link == "udp" else 5.0
     return r.finish(f"kernel loss 20 %, 3 bursts of 2 s, {link.upper()}",
-                    Expect(detect, 0.5, 5.0), settle_s=5.0)
+                    Expect(detect, 2.0, recover), settle_s=recover + 2.0)
 
 
 def bandwidth(run):
@@ -177,8 +183,9 @@ def bandwidth(run):
 def tuner_partition(run):
     r = run(place="hosts")
     r.cut("tuner", 5.0)
+    # a partitioned tuner is a silent one, as a paused one: its lease or the tuner timeout
     return r.finish("partition of the tuner for 5 s",
-                    Expect(("event", "tuner lost"), 2 * LEASE + 0.5, 1.0, 0.02,
+                    Expect(("event", "tuner lost"), TUNER_TIMEOUT + 0.3, 1.0, 0.02,
                            never=("hold", "stopped"), events=("tuner back",)), settle_s=6.0)
 
 

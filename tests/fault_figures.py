@@ -10,7 +10,10 @@ case's row. Every figure comes from something observed, never from an assumption
 * **vs ref (mm)**: the largest distance after the fault start between the real carriage and the
   reference's (*before*: the same over the 1.5 s before, the two runs' agreement); where a
   process was restarted, that reference restarts it when the real one was back (its loop began,
-  or its first setpoint came), not at the command; **fault effect (mm)**: how far the fault
+  or its first setpoint came), not at the command, and for a kernel fault the channel model
+  cannot follow (iptables loss, which can drop a Zenoh UDP session for seconds) it runs
+  unimpaired but for the setpoint blackouts the real slave saw (no new setpoint applied for
+  :data:`BLACKOUT_S`) as outages; **fault effect (mm)**: how far the fault
   moved the reference from the unfaulted reference (what a moving target lets a fault show).
 * **recover (s)**: from the fault's **end** (the restart command, the link back up, the last
   burst off) until the carriage is within :data:`BAND_MM` of the reference for the rest of the
@@ -45,6 +48,9 @@ from slave.node import RESTART_SILENCE_S
 BAND_MM = 0.02
 #: Within limits: inside the target's and the reference's envelope widened by this much.
 MARGIN_MM = 0.05
+#: A setpoint blackout at the slave: no new setpoint applied for longer than this (30 of the
+#: master's 100 Hz setpoints in a row; well below the 0.5 s watchdog).
+BLACKOUT_S = 0.3
 
 
 @dataclass(frozen=True)
@@ -54,7 +60,8 @@ class Expect:
     ``detect``: the sign that must come, ``("event", text)`` (a slave event containing text),
     ``("gone", role)`` (its liveliness token disappears), ``("counter", field)`` (a State
     counter of the observer's lines rises: ``rj`` rejects, ``sd`` stale drops, ``sl`` setpoint
-    loss) or ``("gap", seconds)`` (no State for that long), within ``detect_within_s``;
+    loss), ``("gap", seconds)`` (no State for that long) or ``("any", [sign, ...])`` (the
+    first of those signs), within ``detect_within_s``;
     ``excursion_mm`` bounds *vs ref*; ``modes`` the slave must go through, ``never`` ones it must
     not enter, ``events`` texts its announced events must include.
     """
@@ -91,6 +98,9 @@ def _scenario():
 
 
 def _detect(kind: str, arg, obs: dict, events: list, tf: float) -> float:
+    if kind == "any":  # the first of several signs
+        times = [_detect(*sign, obs, events, tf) for sign in arg]
+        return min((t for t in times if not math.isnan(t)), default=math.nan)
     if kind == "event":
         return next((t - tf for t, e in events if t >= tf and arg in e), math.nan)
     if kind == "gone":
@@ -107,7 +117,7 @@ def _detect(kind: str, arg, obs: dict, events: list, tf: float) -> float:
             if b >= tf and b - a > arg and a + arg >= tf:
                 return a + arg - tf
         return math.nan
-    raise ValueError(f"detect kind {kind!r}: expected event, gone, counter or gap")
+    raise ValueError(f"detect kind {kind!r}: expected event, gone, counter, gap or any")
 
 
 def _stale(states: list[dict]) -> int:
@@ -183,8 +193,14 @@ def figures(run, case: str, expect: Expect, *, slaves: list, t_stop: float, aliv
     dist = np.abs(x - ref.at(tau)) * 1e3
     # vs ref and the limits: against the one whose restarted node is back when the real one was
     back = _down_until_back(sched.down, began, obs, masters, origin)
-    aligned = (reference(sc, replace(faulted, down=back), until) if back != sched.down
-               else ref)
+    if run.align_blackouts:  # a kernel fault the model cannot follow: what really got through
+        gaps = {"master_to_slave": _blackouts(states, tau, tf - origin)}
+        aligned = reference(sc, replace(faulted, down=back, model={},
+                                        outages=_merge(faulted.outages, gaps)), until)
+    elif back != sched.down:
+        aligned = reference(sc, replace(faulted, down=back), until)
+    else:
+        aligned = ref
     dist_al = np.abs(x - aligned.at(tau)) * 1e3
     target = sc.source(sc.seed).axial_at(tau)
     tf_s, te_s = tf - origin, te - origin
@@ -255,6 +271,22 @@ def _down_until_back(down: dict[str, list], began: dict[str, float], obs: dict,
         for a, b in windows:
             back = next((t for t in starts.get(role, []) if t >= b), b)
             out[role].append((a, max(b, back)))
+    return out
+
+
+def _blackouts(states: list[dict], tau: np.ndarray, tf_s: float,
+               longer_than_s: float = BLACKOUT_S) -> list[tuple[float, float]]:
+    """Windows after ``tf_s`` (source time) in which a slave applied no new setpoint for
+    longer than ``longer_than_s``: from the sample where its applied seq last advanced to the
+    first where it advanced again (``states`` sorted as ``tau``, the samples' plant clock)."""
+    out = []
+    last: dict[str, tuple[int, float]] = {}  # slave -> (seq, tau where it was first seen)
+    for s, t in zip(states, tau, strict=True):
+        q0, t0 = last.get(s["id"], (None, None))
+        if q0 is None or s["q"] != q0:
+            if q0 is not None and t - t0 > longer_than_s and t > tf_s:
+                out.append((max(t0, tf_s), float(t)))
+            last[s["id"]] = (s["q"], float(t))
     return out
 
 

@@ -159,6 +159,8 @@ class FaultRun:
         self.t_fault: float | None = None
         self.t_end: float | None = None
         self.restarted: dict[str, int] = {}
+        #: the case's fault is one the channel model cannot follow (see fault_figures' vs ref)
+        self.align_blackouts = False
         self._open: dict[tuple[int, str], float] = {}
         self.procs: dict[str, Proc] = {}
         self.killed: list[Proc] = []
@@ -307,6 +309,7 @@ class FaultRun:
             if i < bursts - 1:
                 time.sleep(off_s)
         self.end()
+        self.align_blackouts = True
         for d in INTO_SLAVE["slave"]:
             self.schedule.model.setdefault(d, {}).update(loss=probability, link=self.link,
                                                          active=windows)

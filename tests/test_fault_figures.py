@@ -94,3 +94,24 @@ def test_failed_names_every_criterion_a_bad_row_fails():
                                "no stale setpoint applied", "gains within bounds",
                                "detected in time", "recovered in time",
                                "close to the reference", "safety reaction"]
+
+
+def test_any_sign_is_the_first_that_came():
+    obs = {"s": [{"r": 9.0, "sl": 0.0}, {"r": 12.0, "sl": 0.3}], "l": []}
+    events = [(10.6, "running -> hold: watchdog: no setpoint for 0.5 s, holding")]
+    sign = ("any", [("counter", "sl"), ("event", "watchdog")])
+    assert abs(_detect(*sign, obs, events, 10.0) - 0.6) < 1e-9
+    assert abs(_detect(*sign, obs, [], 10.0) - 2.0) < 1e-9
+    assert math.isnan(_detect(*sign, {"s": obs["s"][:1], "l": []}, [], 10.0))
+
+
+def test_a_setpoint_blackout_is_where_the_applied_seq_stood_still():
+    from fault_figures import _blackouts
+
+    tau = np.concatenate([np.arange(9.0, 10.0, 0.005), np.arange(12.0, 13.0, 0.005)])
+    q = np.concatenate([np.arange(200) // 2, 500 + np.arange(200) // 2])  # 100 Hz setpoints
+    states = [{"id": "s", "q": int(k)} for k in q]
+    (a, b), = _blackouts(states, tau, 9.5)
+    assert abs(a - 9.99) < 1e-6 and b == 12.0  # from where the seq last advanced
+    assert _blackouts(states[:200], tau[:200], 9.5) == []           # no gap: no blackout
+    assert _blackouts(states, tau, 12.5) == []                      # before the fault: not its
