@@ -39,8 +39,8 @@ def kill_master(run):
     r.kill("master")
     time.sleep(3.0)  # hold, then a controlled stop
     r.restart("master")  # same source origin: it resumes the trajectory
-    return r.finish("kill -9 master", Expect(("event", "watchdog"), WATCHDOG, 6.0, NEAR,
-                                             modes=("hold", "stopped")), settle_s=6.0)
+    return r.finish("kill -9 master", Expect(("event", "watchdog"), WATCHDOG, 4.0, NEAR,
+                                             modes=("hold", "stopped")), settle_s=5.5)
 
 
 def pause_master(run):
@@ -74,8 +74,8 @@ def kill_slave(run):
     r.kill("slave")
     time.sleep(2.0)
     r.restart("slave")  # a new plant at rest: hence the excursion; it must be driven again
-    return r.finish("kill -9 slave", Expect(("gone", "slave"), 2 * LEASE + 0.2, 8.0,
-                                            NEAR), settle_s=8.0)
+    return r.finish("kill -9 slave", Expect(("gone", "slave"), 2 * LEASE + 0.2, 4.0,
+                                            NEAR), settle_s=5.5)
 
 
 def pause_slave(run):
@@ -152,8 +152,8 @@ def rogue_gains(run):
 def link_cut(run):
     r = run(place="hosts")
     r.cut("slave", 2.0)
-    return r.finish("2 s cut of the slave's link", Expect(("event", "watchdog"), WATCHDOG, 8.0,
-                                                           modes=("hold",)), settle_s=8.0)
+    return r.finish("2 s cut of the slave's link", Expect(("event", "watchdog"), WATCHDOG, 4.0,
+                                                           modes=("hold",)), settle_s=5.5)
 
 
 def kernel_loss(run, link: str):
@@ -173,11 +173,13 @@ def kernel_loss(run, link: str):
 
 def bandwidth(run):
     """tbf at 200 kbit/s: above the setpoints' rate (~80 kbit/s), below the State stream's
-    (~600 kbit/s at 200 Hz): telemetry must give way, control must not."""
+    (~600 kbit/s at 200 Hz): telemetry must give way, control must not. The first gap comes
+    once the 16 kB bucket has drained (~0.3 s at the 400 kbit/s excess) and the 50 ms queue
+    has filled: within 1 s (0.38-0.58 s seen)."""
     r = run(place="hosts")
     r.rate("slave", "200kbit", 4.0)
     return r.finish("tbf 200 kbit/s (below telemetry) for 4 s",
-                    Expect(("gap", 0.05), 0.5, 3.0, 0.02, never=("hold",)), settle_s=4.0)
+                    Expect(("gap", 0.05), 1.0, 3.0, 0.02, never=("hold",)), settle_s=4.0)
 
 
 def tuner_partition(run):
@@ -186,7 +188,7 @@ def tuner_partition(run):
     # a partitioned tuner is a silent one, as a paused one: its lease or the tuner timeout
     return r.finish("partition of the tuner for 5 s",
                     Expect(("event", "tuner lost"), TUNER_TIMEOUT + 0.3, 1.0, 0.02,
-                           never=("hold", "stopped"), events=("tuner back",)), settle_s=6.0)
+                           never=("hold", "stopped"), events=("tuner back",)), settle_s=4.0)
 
 
 def router_restart(run):

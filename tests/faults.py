@@ -35,7 +35,7 @@ SETS = ["setpoints.offset_mm=0.5", "setpoints.amplitude_mm=0.3", "setpoints.freq
         "controller.axial.kp=1.0", "controller.axial.ki=0.11", "controller.axial.kd=1.0"]
 ARGS = [a for s in SETS for a in ("--set", s)]
 #: Source time at which scheduled (channel-model) faults start: the processes are up by then.
-FAULT_AT = 14.0
+FAULT_AT = 11.0
 TESTS = Path(__file__).resolve().parent
 #: The directions a node's link carries towards the slave (what a cut of it removes).
 INTO_SLAVE = {"slave": ("master_to_slave", "tuner_to_slave"), "tuner": ("tuner_to_slave",),
