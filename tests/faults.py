@@ -34,8 +34,9 @@ SETS = ["setpoints.offset_mm=0.5", "setpoints.amplitude_mm=0.3", "setpoints.freq
         "setpoints.duration_s=300", "setpoints.window_s=1.0", "network.state_hz=200",
         "controller.axial.kp=1.0", "controller.axial.ki=0.11", "controller.axial.kd=1.0"]
 ARGS = [a for s in SETS for a in ("--set", s)]
-#: Source time at which scheduled (channel-model) faults start: the processes are up by then.
-FAULT_AT = 11.0
+#: Source time at which scheduled (channel-model) faults start: the processes are up by then
+#: (usually tracking by ~8.5 s; on a loaded machine once only at 13.6 s, hence the margin).
+FAULT_AT = 16.0
 TESTS = Path(__file__).resolve().parent
 #: The directions a node's link carries towards the slave (what a cut of it removes).
 INTO_SLAVE = {"slave": ("master_to_slave", "tuner_to_slave"), "tuner": ("tuner_to_slave",),
