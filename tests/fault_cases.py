@@ -165,10 +165,12 @@ def kernel_loss(run, link: str):
     # late setpoints, a watchdog hold in some runs and not in others, so no sign is required.
     detect = ("any", [("counter", "sl"), ("event", "watchdog")]) if link == "udp" else None
     # a dropped UDP session returns only on the client's next reconnection attempt, which
-    # backs off while the loss lasts: seen 0.5-5 s after the last burst
-    recover = 8.0 if link == "udp" else 5.0
+    # backs off while the loss lasts: seen 1.3-5.6 s after the last burst, and once not within
+    # 10 s (the slave stayed stopped, safely). That is Zenoh's, not the slave's: over UDP the
+    # recovery is measured and reported, not bounded
+    recover = None if link == "udp" else 5.0
     return r.finish(f"kernel loss 20 %, 3 bursts of 2 s, {link.upper()}",
-                    Expect(detect, 2.0, recover), settle_s=recover + 2.0)
+                    Expect(detect, 2.0, recover), settle_s=8.0 if link == "udp" else 7.0)
 
 
 def bandwidth(run):

@@ -68,7 +68,7 @@ class Expect:
 
     detect: tuple[str, object] | None = None
     detect_within_s: float = math.inf
-    recover_within_s: float = 5.0
+    recover_within_s: float | None = 5.0  # None: measured and reported, not bounded
     excursion_mm: float | None = None
     modes: tuple[str, ...] = ()
     never: tuple[str, ...] = ()
@@ -318,7 +318,8 @@ CRITERIA = {
     "no stale setpoint applied": lambda r, ex: r["stale applied"] == 0,
     "gains within bounds": lambda r, ex: r["gains out of bounds"] == 0,
     "detected in time": lambda r, ex: ex.detect is None or r["detect (s)"] <= ex.detect_within_s,
-    "recovered in time": lambda r, ex: r["recover (s)"] <= ex.recover_within_s,
+    "recovered in time": lambda r, ex: (ex.recover_within_s is None
+                                        or r["recover (s)"] <= ex.recover_within_s),
     "close to the reference": lambda r, ex: (ex.excursion_mm is None
                                              or r["vs ref (mm)"] <= ex.excursion_mm),
     "safety reaction": lambda r, ex: (all(m in r["slave did"] for m in ex.modes)

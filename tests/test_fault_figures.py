@@ -115,3 +115,9 @@ def test_a_setpoint_blackout_is_where_the_applied_seq_stood_still():
     assert abs(a - 9.99) < 1e-6 and b == 12.0  # from where the seq last advanced
     assert _blackouts(states[:200], tau[:200], 9.5) == []           # no gap: no blackout
     assert _blackouts(states, tau, 12.5) == []                      # before the fault: not its
+
+
+def test_an_unbounded_recovery_is_reported_but_not_required():
+    row = {"recover (s)": math.nan}
+    assert passes(row, "recovered in time", Expect(recover_within_s=None))
+    assert not passes(row, "recovered in time", Expect(recover_within_s=8.0))
