@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from fault_fixtures import fault_run  # noqa: F401  (the fault suites' runs)
 
 from leaks import no_process_left_behind  # noqa: F401  (session-wide: nothing left running)
 from sim import PlantParams, SensorParams
@@ -24,7 +25,8 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def pytest_terminal_summary(terminalreporter, exitstatus, config: pytest.Config) -> None:
     """The bad-input table, printed after the run (and written as markdown to
-    ``$CATHLAB_BAD_INPUT_TABLE`` when set)."""
+    ``$CATHLAB_BAD_INPUT_TABLE`` when set); the broken slaves' failed criteria."""
+    _broken_slaves_summary(terminalreporter)
     rows = config.stash.get(BAD_INPUT_TABLE, [])
     if not rows:
         return
@@ -40,6 +42,26 @@ def pytest_terminal_summary(terminalreporter, exitstatus, config: pytest.Config)
         lines = ["| command line | exit | stderr (one line) |", "|---|---|---|"]
         lines += [f"| `{cell(a)}` | {s} | {cell(e)} |" for a, e, s in rows]
         Path(target).write_text("\n".join(lines) + "\n")
+
+
+def _broken_slaves_summary(terminalreporter) -> None:
+    """What each broken slave of tests/test_broken_slaves.py failed (shown even when it passed:
+    the test passes because its criterion failed)."""
+    import sys
+
+    report = sys.modules.get("fault_report")
+    if report is None or not report.BROKEN:
+        return
+    terminalreporter.section(f"broken slaves: {len(report.BROKEN)} criteria that must fail")
+    for b in report.BROKEN:
+        r = b["row"]
+        caught = "FAILS" if b["criterion"] in r["failed"] else "passes (not caught!)"
+        figs = (f"stale applied {r['stale applied']}, non-finite (system/injected/actuator) "
+                f"{report._cell(r, 'non-finite')}, detect {report._cell(r, 'detect (s)')} s, "
+                f"gains out of bounds {r['gains out of bounds']}")
+        terminalreporter.line(f"{b['broken']:<15} {r['case']!r}: criterion {b['criterion']!r} "
+                              f"{caught}; all failed: {', '.join(r['failed']) or 'none'}; "
+                              f"{figs}")
 
 
 @pytest.fixture
@@ -96,3 +118,15 @@ def nothing_left_behind():
     left = {k: sorted(after[k] - before.get(k, set())) for k in after}
     left = {k: v for k, v in left.items() if v}
     assert not left, f"the tests left this behind: {left}"
+
+
+def pytest_sessionfinish(session, exitstatus) -> None:
+    """``make reliability``: RELIABILITY.md from the fault suites' rows (tests/fault_report.py)."""
+    out = os.environ.get("CATHLAB_RELIABILITY_REPORT")
+    if not out:
+        return
+    import sys
+
+    report = sys.modules.get("fault_report")
+    if report is not None and report.REPORT:
+        report.write_report(Path(out), report.REPORT, report.BROKEN)
