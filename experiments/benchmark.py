@@ -295,15 +295,27 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-paper": "paper"}
 def run_benchmark(*, suite: str = "full", out: Path = Path("results/benchmark"), jobs: int = 2,
                   ray: str | None = None, scenario: str = "adaptive",
                   policies: Path | None = None, methods: Sequence[str] | None = None,
+                  conditions: Sequence[str] | None = None,
                   say: Callable[[str], None] = print) -> Path:
-    """``cathlab benchmark``: ``scenario`` (file or shipped name) on ``suite``, the fixed
-    methods plus every policy file of :data:`POLICY_PREFIXES` found in ``policies`` (default
-    ``policies/<scenario name>``); returns the path of ``table.md``. Raises ``ValueError``
-    naming a bad suite or method."""
+    """``cathlab benchmark``: ``scenario`` (file or shipped name) on ``suite`` (or the subset
+    ``conditions`` of it), the fixed methods plus every policy file of
+    :data:`POLICY_PREFIXES` found in ``policies`` (default ``policies/<scenario name>``);
+    returns the path of ``table.md``. Raises ``ValueError`` naming a bad suite, condition or
+    method."""
+    from dataclasses import replace
+
     from cathlab.scenario import load_scenario, resolve_scenario
 
     if suite not in SUITES:
         raise ValueError(f"--suite {suite!r}: expected one of {', '.join(SUITES)}")
+    chosen_suite = SUITES[suite]
+    if conditions:
+        bad = [c for c in conditions if c not in chosen_suite.conditions]
+        if bad:
+            raise ValueError(f"--conditions {bad[0]!r}: expected a subset of the {suite} suite's "
+                             + ", ".join(chosen_suite.conditions))
+        chosen_suite = replace(chosen_suite, conditions=tuple(
+            c for c in chosen_suite.conditions if c in conditions))
     known = (*FIXED_METHODS, *POLICY_PREFIXES)
     chosen = tuple(methods) if methods else known
     bad = [m for m in chosen if m not in known]
@@ -316,7 +328,7 @@ def run_benchmark(*, suite: str = "full", out: Path = Path("results/benchmark"),
     for m, files in found.items():
         say(f"{m}: {len(files)} policy file(s) {POLICY_PREFIXES[m]}-s*.pt in {policies}"
             + ("" if files else " (none: skipped)"))
-    return benchmark(base, Path(out), suite=suite,
+    return benchmark(base, Path(out), suite=chosen_suite,
                      jobs=jobs, ray=ray, policies={m: f for m, f in found.items() if f},
                      methods=[m for m in chosen if m in FIXED_METHODS], say=say)
 

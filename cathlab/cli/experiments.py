@@ -181,6 +181,8 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "(drl-paper) (when omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
                    help="comma-separated subset of fixed,zn,fuzzy,oracle,drl,drl-paper (default: all)")
+    p.add_argument("--conditions", type=_csv, metavar="C[,C]",
+                   help="a subset of the suite's conditions (default: the whole suite)")
 
 
 def run_benchmark(mod: ModuleType, options: dict[str, Any]) -> int:
