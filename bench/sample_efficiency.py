@@ -130,8 +130,9 @@ def run_job(job: tuple[str, int, dict]) -> dict[str, Any]:
                 out["errors"][b] = _score(lambda env: GreedyChooser(agent), algo, args, seed, True)
             return bool(pending)
 
-        episodes = math.ceil(budgets[-1] / args.steps) + 5  # unstable episodes end early
-        train(replace(cfg, episodes=episodes), kw, seed=seed, progress=False, callback=cb)
+        # Stopped by the callback at the last budget: unstable episodes end early, so the
+        # episode count is only an upper bound (every episode takes at least one step).
+        train(replace(cfg, episodes=budgets[-1]), kw, seed=seed, progress=False, callback=cb)
     else:
         from stable_baselines3 import PPO, SAC
         from stable_baselines3.common.callbacks import BaseCallback
