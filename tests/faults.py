@@ -284,8 +284,8 @@ class FaultRun:
     def cut(self, spoke: str, seconds: float) -> None:
         """Take ``spoke``'s link down for ``seconds`` (namespace hosts)."""
         hosts = self.place.hosts
-        self.begin()
         hosts.cut(spoke)
+        self.begin()  # the fault starts when the link is down: `ip link set` takes up to ~0.1 s
         self._outage(spoke, True)
         time.sleep(seconds)
         self._outage(spoke, False)
