@@ -111,8 +111,59 @@ class StopFlag:
         return self.stopped
 
 
+class LatenessHistogram:
+    """Wake-up lateness in bounded memory: 1 us bins below 10 ms, 100 us bins up to 1 s (the
+    last bin takes everything later), and the exact maximum. A process that runs for hours at
+    1 kHz keeps ~160 kB here, where a list of every sample grew ~115 MB an hour.
+
+    :meth:`percentile` is ``numpy.percentile``'s default (linear between order statistics) on
+    the bins' centres: within half a bin of it (0.5 us below 10 ms), never above the maximum.
+
+    Example:
+        >>> h = LatenessHistogram()
+        >>> for us in (10, 20, 30, 40, 5000): h.add(us * 1e-6)
+        >>> round(h.percentile(50), 1), h.max_us, h.n
+        (30.5, 5000.0, 5)
+    """
+
+    FINE_US, COARSE_US, TOP_US = 10_000, 100, 1_000_000
+
+    def __init__(self) -> None:
+        self.counts = [0] * (self.FINE_US + (self.TOP_US - self.FINE_US) // self.COARSE_US + 1)
+        self.n = 0
+        self.max_us = 0.0
+
+    def add(self, lateness_s: float) -> None:
+        """Count one wake-up ``lateness_s`` late (an early one counts as 0)."""
+        us = lateness_s * 1e6 if lateness_s > 0 else 0.0
+        if us < self.FINE_US:
+            i = int(us + 1e-6)  # 30e-6 * 1e6 is 29.999...: bin 30
+        else:
+            i = min(self.FINE_US + int((us - self.FINE_US) // self.COARSE_US), len(self.counts) - 1)
+        self.counts[i] += 1
+        self.n += 1
+        if us > self.max_us:
+            self.max_us = us
+
+    def _centre(self, i: int) -> float:
+        if i < self.FINE_US:
+            return i + 0.5
+        return self.FINE_US + (i - self.FINE_US + 0.5) * self.COARSE_US
+
+    def percentile(self, q: float) -> float:
+        """The ``q``-th percentile in us (0 with no sample)."""
+        if not self.n:
+            return 0.0
+        cum = np.cumsum(self.counts)
+        rank = q / 100.0 * (self.n - 1)
+        lo, hi = math.floor(rank), math.ceil(rank)
+        a, b = (self._centre(int(np.searchsorted(cum, k, side="right"))) for k in (lo, hi))
+        return min(a + (b - a) * (rank - lo), self.max_us)
+
+
 class Pacer:
-    """Absolute-deadline loop timing with lateness and miss statistics."""
+    """Absolute-deadline loop timing with lateness and miss statistics (bounded in memory:
+    counters and a :class:`LatenessHistogram`)."""
 
     def __init__(self, period: float, t0: float | None = None, clock=time.monotonic,
                  sleep=time.sleep) -> None:
@@ -124,7 +175,7 @@ class Pacer:
         self.t0 = clock() if t0 is None else t0
         self.ticks = 0
         self.misses = 0
-        self._lateness: list[float] = []
+        self._lateness = LatenessHistogram()
         self._due = self.t0
         self._counted_from = 0
         self._counted_since = self._last_done = self.t0
@@ -141,7 +192,7 @@ class Pacer:
         if delay > 0:
             self.sleep(delay)
             now = self.clock()
-        self._lateness.append(now - due)
+        self._lateness.add(now - due)
         return now
 
     def done(self) -> None:
@@ -160,13 +211,13 @@ class Pacer:
 
     def reset_stats(self) -> None:
         """Forget the lateness and misses so far (e.g. after a warm-up); ticks keep counting."""
-        self._lateness = []
+        self._lateness = LatenessHistogram()
         self.misses = self.miss_bursts = self.miss_burst_max = self._run = 0
         self._counted_from = self.ticks
         self._counted_since = self.clock()
 
     def stats(self) -> dict:
-        lat = np.array(self._lateness) if self._lateness else np.zeros(1)
+        lat = self._lateness
         counted = self.ticks - self._counted_from
         return {
             "ticks": counted,
@@ -175,9 +226,9 @@ class Pacer:
             "miss_bursts": self.miss_bursts,
             "miss_burst_max": self.miss_burst_max,
             "rate_hz": counted / max(self._last_done - self._counted_since, 1e-9),
-            "lateness_us_p50": float(np.percentile(lat, 50) * 1e6),
-            "lateness_us_p99": float(np.percentile(lat, 99) * 1e6),
-            "lateness_us_max": float(lat.max() * 1e6),
+            "lateness_us_p50": lat.percentile(50),
+            "lateness_us_p99": lat.percentile(99),
+            "lateness_us_max": lat.max_us,
         }
 
 

@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import psutil
 import pytest
 
@@ -53,6 +54,60 @@ def test_pacer_counts_consecutive_misses_as_one_burst():
     assert p.misses == 83
     p.reset_stats()
     assert p.stats()["miss_bursts"] == p.stats()["miss_burst_max"] == 0
+
+
+def test_pacer_memory_does_not_grow_with_ticks():
+    """A slave runs for hours at 1 kHz: its pacer's statistics must be bounded in memory (a
+    list of every tick's lateness grew ~32 bytes per tick, ~115 MB an hour)."""
+    import tracemalloc
+
+    clock = [0.0]
+
+    def sleep(dt):
+        clock[0] += dt
+
+    p = Pacer(0.001, clock=lambda: clock[0], sleep=sleep)
+    rng = np.random.default_rng(0)
+    late = rng.exponential(50e-6, 300_000)
+
+    def run(n, k0):
+        for k in range(k0, k0 + n):
+            p.wait()
+            clock[0] += late[k]  # lateness of the next wake-up: the tick overruns its sleep
+            p.done()
+
+    run(1000, 0)
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    run(200_000, 1000)
+    grown = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    assert grown < 100_000, f"the pacer grew {grown} bytes over 200,000 ticks"
+
+
+def test_pacer_lateness_percentiles_match_the_samples():
+    clock = [0.0]
+
+    def sleep(dt):
+        clock[0] += dt
+
+    p = Pacer(0.001, clock=lambda: clock[0], sleep=sleep)
+    rng = np.random.default_rng(1)
+    work = rng.uniform(0.0, 0.0008, 20_000)
+    work[::500] = 0.003  # a few overruns: the next wake-ups are late
+    lateness = []
+    for w in work:
+        due = p.t0 + p.ticks * p.period
+        lateness.append(max(p.wait() - due, 0.0))
+        clock[0] += w
+        p.done()
+    st = p.stats()
+    lat_us = np.array(lateness) * 1e6
+    # 1 us resolution (the histogram's bins), exact maximum
+    assert st["lateness_us_p50"] == pytest.approx(np.percentile(lat_us, 50), abs=1.0)
+    assert st["lateness_us_p99"] == pytest.approx(np.percentile(lat_us, 99), abs=1.0)
+    assert st["lateness_us_max"] == pytest.approx(lat_us.max(), abs=1e-6)
+    assert st["lateness_us_max"] > 1000
 
 
 def test_pacer_rejects_bad_period():
