@@ -6,7 +6,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench reliability clean
+.PHONY: demo test lint bench reliability soak clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -37,6 +37,13 @@ reliability: $(STAMP)
 	CATHLAB_RELIABILITY_REPORT=$(CURDIR)/RELIABILITY.md $(BIN)/python -m pytest -q -s \
 		tests/test_faults.py tests/test_faults_hosts.py tests/test_broken_slaves.py
 	@echo "wrote RELIABILITY.md"
+
+# The soak (tests/soak.py): every process on namespace hosts for MINUTES minutes, with tuner
+# restarts and link flaps; its figures go to docs/soak.json, which `make reliability` puts into
+# RELIABILITY.md. Needs root (network namespaces). A 2-minute version runs in `make test`.
+MINUTES ?= 30
+soak: $(STAMP)
+	$(BIN)/python tests/soak.py --minutes $(MINUTES) --out results/soak --json docs/soak.json
 
 bench: $(STAMP)
 	$(BIN)/python bench/lockstep.py

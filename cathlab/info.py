@@ -81,8 +81,9 @@ def _verdict(path: Path) -> tuple[str, bool]:
         except TelemetryError:
             lines = [ln for ln in str(full).splitlines()[1:] if ln.strip()]
             return f"BROKEN: {lines[-1] if lines else full}", False
-        return ("readable but incomplete: no footer (a writer was killed); repair with "
-                "net.telemetry.merge_recordings", False)
+        return ("readable but incomplete: no footer (a process's file, written without one "
+                "unless --record-footer, or one whose writer was killed); `rerun rrd merge` or "
+                "net.telemetry.merge_recordings writes a copy with one", False)
 
 
 def read_info(path: str | os.PathLike[str]) -> RecordingInfo:

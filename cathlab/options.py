@@ -85,6 +85,9 @@ class RecordOptions:
     viewer: str | None = None
     recording_id: str | None = None
     time_origin: float = 0.0
+    #: the ``.rrd`` footer of a process's file (off: its memory stays flat over a long run; see
+    #: :class:`net.telemetry.TelemetryConfig`); the demo's merged file always has one
+    footer: bool = False
 
 
 _FLAG_OF = {"delay_s": "--delay-ms", "jitter_s": "--jitter-ms", "jitter_dist": "--jitter-dist",
@@ -148,6 +151,10 @@ def add_telemetry_args(p: argparse.ArgumentParser) -> None:
                    help="recording id shared by every process of one run (default: a new one)")
     g.add_argument("--time-origin", type=float, default=0.0, metavar="T",
                    help="monotonic-clock time that is t = 0 on the recording (the launcher's)")
+    g.add_argument("--record-footer", action="store_true",
+                   help="end the file with rerun's footer (an index for random access), which "
+                        "rerun holds in memory for the whole run (~10 MB a minute at 1 kHz); "
+                        "default: none, memory stays flat (`rerun rrd merge` adds one)")
 
 
 def from_args(args: argparse.Namespace) -> tuple[NetOptions, RecordOptions]:
@@ -177,7 +184,8 @@ def from_args(args: argparse.Namespace) -> tuple[NetOptions, RecordOptions]:
     rec = getattr(args, "record", None)
     record = RecordOptions(record=Path(rec) if rec else None, viewer=getattr(args, "viewer", None),
                            recording_id=getattr(args, "recording_id", None),
-                           time_origin=getattr(args, "time_origin", 0.0) or 0.0)
+                           time_origin=getattr(args, "time_origin", 0.0) or 0.0,
+                           footer=bool(getattr(args, "record_footer", False)))
     return net, record
 
 

@@ -50,7 +50,7 @@ def open_telemetry(rec: RecordOptions, role: str, *, per_role_file: bool = True,
         record = str(role_path(record, role))
     cfg = TelemetryConfig(recording_id=rec.recording_id, record_path=record,
                           viewer_url=rec.viewer, background=background,
-                          flush_hz=10.0 if background else 25.0)
+                          flush_hz=10.0 if background else 25.0, footer=rec.footer)
     return Telemetry(cfg, role, send_blueprint=send_blueprint)
 
 

@@ -10,7 +10,9 @@ KIND:
   setpoint check, the PID's input check, the State's check), so a NaN setpoint reaches the PID
   and its NaN output the actuator;
 * ``no-watchdog``: the setpoint watchdog never fires (the last setpoint is always fresh);
-* ``no-gain-bounds``: gain sets are applied whatever their values (bounds unchecked).
+* ``no-gain-bounds``: gain sets are applied whatever their values (bounds unchecked);
+* ``leak``: every control tick keeps 2 kB it never frees (the soak's memory criterion,
+  ``tests/test_soak.py``).
 """
 
 from __future__ import annotations
@@ -85,8 +87,20 @@ def no_gain_bounds() -> None:
     GainBounds.check = lambda self, gains: gains
 
 
+def leak() -> None:
+    from slave.node import SlaveNode
+
+    step, kept = SlaveNode.step, []
+
+    def leaking(self, now):
+        kept.append(bytearray(2048))
+        return step(self, now)
+
+    SlaveNode.step = leaking
+
+
 BREAKS = {"stale": stale, "nan": nan, "no-watchdog": no_watchdog,
-          "no-gain-bounds": no_gain_bounds}
+          "no-gain-bounds": no_gain_bounds, "leak": leak}
 
 
 def main(argv: list[str]) -> int:

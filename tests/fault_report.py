@@ -54,15 +54,48 @@ def _table(rows: list[dict], cols: list[str]) -> list[str]:
 
 def _soak(path: Path) -> list[str]:
     if not path.exists():
-        return ["No soak figures: the soak (issue 16, deliverable 5) is not built yet."]
+        return ["No soak figures yet: run `make soak MINUTES=30`."]
     s = json.loads(path.read_text())
-    lines = [f"`make soak MINUTES={s['minutes']:g}` on {s['date']}: {s['description']}", "",
-             "| process | RSS after warm-up (MB) | RSS at the end (MB) | growth (%) |",
-             "|---|---|---|---|"]
-    for name, p in s["rss"].items():
-        lines.append(f"| {name} | {p['warm_mb']:.1f} | {p['end_mb']:.1f} | {p['growth_pct']:+.1f} |")
+    p = s["plan"]
+    verdict = ("every criterion passed" if not s["failed"]
+               else "FAILED: " + ", ".join(s["failed"]))
+    lines = [f"`make soak MINUTES={s['minutes']:g}` on {s['date']} (`tests/soak.py`; a 2-minute "
+             "version runs in `make test`): router, slave, tuner and master on network-namespace "
+             f"hosts, the slave at 1 kHz recording every tick, States at "
+             f"{s['state_hz']:g} Hz, a 0.2 Hz sine target, the DRL "
+             f"tuner restarted every {p['tuner_restart_s']:g} s ({s['tuner_restarts']} restarts), "
+             f"the master's or the tuner's link cut for {p['flap_s']:g} s every "
+             f"{p['flap_every_s']:g} s ({s['link_flaps']} flaps). {verdict}.", "",
+             f"| process | RSS after the {p['warmup_s']:g} s warm-up (MB) | RSS at the end (MB) "
+             "| growth (%) |", "|---|---|---|---|"]
+    for name, r in s["rss"].items():
+        cells = [f"{r[k]:.1f}" if r[k] is not None else "-" for k in ("warm_mb", "end_mb")]
+        g = f"{r['growth_pct']:+.2f}" if r["growth_pct"] is not None else "-"
+        lines.append(f"| {name} | {cells[0]} | {cells[1]} | {g} |")
+    rec = s["recordings"]
+    figures = {
+        "States received / sent (unimpaired slave link)":
+            f"{s['states_received']} / {s['states_sent']} ({s['states_received_pct']:.3f} %)",
+        "slave deadline misses": f"{s['deadline_miss_pct']:.3f} % in {s['miss_bursts']} bursts, "
+                                 f"longest {s['longest_burst_ticks']} ticks",
+        "slave wake-up lateness p99": f"{s['lateness_us_p99']:.0f} us",
+        "recordings": f"{len(rec)} files, {sum(r['mb'] for r in rec.values()):.1f} MB "
+                      f"({s['recording_mb_per_min']:.1f} MB/min); `rerun rrd verify`: "
+                      f"{sum(r['verified'] for r in rec.values())} of {len(rec)} pass",
+        "all merged into one (`rerun rrd merge`), with its footer":
+            f"{s['merged_recording']['mb']:.1f} MB in {s['merged_recording']['merge_s']:.1f} s, "
+            "verifies" + ("" if s["merged_recording"]["verified"] else ": NO"),
+        "tracking error, mean per 10 s window, first third / last third":
+            f"{s['tracking_err_mean_mm_first_third']:.4f} / "
+            f"{s['tracking_err_mean_mm_last_third']:.4f} mm",
+        "non-finite values on the wire": str(s["nonfinite"]),
+        "exit statuses": ", ".join(f"{k} {v}" for k, v in s["exits"].items()
+                                   if not k.startswith("tuner")) + ", every tuner "
+                         + ("0" if all(v == 0 for k, v in s["exits"].items() if k.startswith("tuner"))
+                            else "not 0"),
+    }
     lines += ["", "| figure | value |", "|---|---|"]
-    lines += [f"| {k} | {v} |" for k, v in s["figures"].items()]
+    lines += [f"| {k} | {v} |" for k, v in figures.items()]
     return lines
 
 

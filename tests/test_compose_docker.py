@@ -114,10 +114,12 @@ def _check_run(out: dict, run: str, duration: float) -> None:
     roles = {p.name.split(".")[1] for p in out["recordings"]}
     assert roles == set(NODES), out["recordings"]
     for p in out["recordings"]:
-        verify_recording(p)  # `rerun rrd verify` (and the footers)
+        # `rerun rrd verify`; a process's file has no footer unless --record-footer
+        verify_recording(p, check_footers=False)
         assert {str(i) for i in read_recording_ids(p)} == {run}, p
     r = subprocess.run([str(Path(sys.executable).with_name("rerun")), "rrd", "verify",
-                        *map(str, out["recordings"])], capture_output=True, text=True, timeout=120)
+                        "--check-footers", "false", *map(str, out["recordings"])],
+                       capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     kp = read_scalars(next(p for p in out["recordings"] if ".slave." in p.name))[GAINS_KP][1]
     assert len(np.unique(np.round(kp, 6))) >= 2, "the slave's kp never changed"

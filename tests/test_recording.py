@@ -84,8 +84,8 @@ def test_recordings_verify_after_normal_end_sigint_and_sigterm(tmp_path, sig):
     finally:
         cluster.close()
     parts = [role_path(rec, r) for r in ("slave", "master")]
-    for p in parts:
-        verify_recording(p)  # raises on failure
+    for p in parts:  # a process's file has no footer unless --record-footer (memory stays flat)
+        verify_recording(p, check_footers=False)  # raises on failure
     merge_recordings(parts, rec)
     verify_recording(rec)  # raises on failure
     data = read_scalars(rec)

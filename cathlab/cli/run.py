@@ -39,6 +39,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = load(args)
     tuner = tuner_for(args, scenario, quiet=args.json)
     _, rec = from_args(args)
+    rec = replace(rec, footer=True)  # a run of seconds: the footer costs nothing
     with open_telemetry(rec, "lockstep", per_role_file=False, send_blueprint=True) as tel:
         result = run_lockstep(scenario, tuner=tuner, seed=args.seed, telemetry=tel)
     summary = result.summary()

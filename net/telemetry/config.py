@@ -63,6 +63,11 @@ class TelemetryConfig:
       hands the buffers over (a few us per flush), the thread holds the GIL for the Python
       part of each send.
     * ``close_timeout_s``: how long :meth:`Telemetry.close` waits for the sinks.
+    * ``footer``: write the ``.rrd`` footer (an index of every chunk, for random access). rerun
+      keeps that index in memory until the file closes, about 270 bytes per chunk sent: a
+      1 kHz slave grew ~10 MB a minute with it (rerun issue #12623). ``False`` keeps a
+      long-running process's memory flat; the file is complete and readable without it, and
+      ``rerun rrd merge`` (:func:`~net.telemetry.merge_recordings`) writes one with a footer.
 
     Example:
         >>> TelemetryConfig(record_path="out.rrd").enabled
@@ -83,6 +88,7 @@ class TelemetryConfig:
     send_mode: str = "batch"
     max_batch_series: int = 4
     background: bool = False
+    footer: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.application_id, str) and self.application_id.strip()):
@@ -100,6 +106,8 @@ class TelemetryConfig:
             raise ValueError(f"max_sends_per_call = {n!r}: expected an integer >= 0 (0 = no limit)")
         if not isinstance(self.background, bool):
             raise ValueError(f"background = {self.background!r}: expected True or False")
+        if not isinstance(self.footer, bool):
+            raise ValueError(f"footer = {self.footer!r}: expected True or False")
         m = self.max_batch_series
         if isinstance(m, bool) or not isinstance(m, int) or m < 1:
             raise ValueError(f"max_batch_series = {m!r}: expected an integer >= 1")

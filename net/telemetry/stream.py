@@ -105,7 +105,7 @@ class Telemetry:
             if self.path.is_dir():
                 raise TelemetryError(f"record_path = {str(self.path)!r} is a directory: "
                                      "expected a file path ending in .rrd")
-            sinks.append(rr.FileSink(str(self.path)))
+            sinks.append(rr.FileSink(str(self.path), write_footer=cfg.footer))
         if cfg.viewer_url is not None:
             try:
                 grpc = rr.GrpcSink(cfg.viewer_url)
