@@ -59,6 +59,9 @@ class TransferJob:
     eval_setpoints: int = 40
     warmup: int = 20
     eval_seed: int = 20_001
+    #: ZN's error on the new plant, when the caller has it (:func:`transfer` tunes once per
+    #: plant, not once per curve); ``None``: re-autotuned here
+    zn_mm: float | None = None
 
 
 def _eval_error(policy: Any, s: Any, job: TransferJob) -> float:
@@ -93,7 +96,7 @@ def run_job(job: TransferJob) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     s = new_plant(load_scenario_data(job.base), job.condition)
-    zn = _zn_error(s, job)
+    zn = _zn_error(s, job) if job.zn_mm is None else job.zn_mm
     trained = load_policy(job.policy)
     cfg, kw = from_scenario(s, trained.config)
     curve: list[float] = []
@@ -136,6 +139,9 @@ def transfer(base: Any, policies: list[tuple[int, str]], out: Path, *, budget: i
             for c in conditions for seed, path in policies
             for mode in ("transfer", "scratch", "online")
             if (c, str(seed), mode) not in store.done]
+    # ZN re-autotuned once per new plant (the same for every seed and mode), not once per curve
+    zn = {c: _zn_error(new_plant(base, c), todo[0]) for c in {j.condition for j in todo}}
+    todo = [replace(j, zn_mm=zn[j.condition]) for j in todo]
     say(f"transfer: {len(todo)} curve(s) to do")
     for row in map_jobs(run_job, todo, jobs):
         store.append(row)

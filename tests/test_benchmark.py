@@ -129,6 +129,7 @@ def test_transfer_command_writes_episodes_to_zn_per_seed_and_mode(tmp_path: Path
     assert sorted(r["mode"] for r in rows) == ["online", "scratch", "transfer"]
     assert all(r["condition"] == "tau_x3" and r["budget"] == "1" for r in rows)
     assert all(math.isfinite(float(r["zn_mm"])) and float(r["zn_mm"]) > 0 for r in rows)
+    assert len({r["zn_mm"] for r in rows}) == 1  # one ZN per new plant, whatever the mode
     table = (out / "transfer.md").read_text()
     assert table.count("| tau_x3 |") == 3
     before = (out / "transfer.csv").read_text()
