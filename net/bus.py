@@ -28,6 +28,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 import threading
 from abc import ABC, abstractmethod
 from collections import deque
@@ -75,6 +76,11 @@ class Inbox:
     So an injected delay is measured from the true arrival, not from the next loop tick.
     ``wait`` blocks until something was pushed, for consumers that are not paced.
 
+    The channel is fed only through this inbox (nothing else may ``offer`` to it): the inbox
+    then knows when the channel's next release is due, and a ``drain`` with nothing pushed and
+    nothing due returns ``[]`` without touching the channel (what the channel would have done
+    then: its counters and RNG are the same either way, tested).
+
     Example:
         >>> from net.channel import Impairments
         >>> inbox = Inbox("k", Channel(Impairments(delay_s=0.1), seed=0))
@@ -92,6 +98,8 @@ class Inbox:
         self.key = key
         self.channel = channel if channel is not None else Channel.passthrough()
         self._queue: deque[tuple[bytes, float | None]] = deque()
+        # The channel's earliest scheduled release (inf: it holds nothing), kept by drain.
+        self._release_at = _release_time(self.channel)
         self._on_close = on_close
         self._event = threading.Event()
         # Only a consumer that blocks in wait() needs the event: until one does, push and
@@ -127,15 +135,18 @@ class Inbox:
         """
         if not horizon >= 0.0:
             raise ValueError(f"horizon = {horizon!r}: expected >= 0 s")
-        queue, channel = self._queue, self.channel
-        if not queue and channel.is_passthrough:
-            return []
+        queue = self._queue
+        if not queue and self._release_at > now + horizon:
+            return []  # nothing pushed, nothing due: the channel would release nothing
+        channel = self.channel
         if self._waited and self._event.is_set():  # clear() takes a lock: only when set
             self._event.clear()
         while queue:
             payload, arrival = queue.popleft()
             channel.offer(payload, now if arrival is None or arrival > now else arrival)
-        return channel.release(now + horizon)
+        out = channel.release(now + horizon)
+        self._release_at = _release_time(channel)
+        return out
 
     def close(self) -> None:
         """Stop receiving (undeclares the subscription); idempotent."""
@@ -147,6 +158,12 @@ class Inbox:
 
     def __repr__(self) -> str:
         return f"Inbox({self.key!r}, queued={len(self._queue)}, {self.channel.stats()})"
+
+
+def _release_time(channel: Channel) -> float:
+    """When ``channel`` next releases something (``inf``: it holds nothing)."""
+    t = channel.next_release()
+    return math.inf if t is None else t
 
 
 class LivelinessToken:

@@ -111,6 +111,39 @@ def test_inbox_horizon_releases_on_the_nearest_tick() -> None:
         inbox.drain(0.2, horizon=-1.0)
 
 
+@pytest.mark.parametrize("imp", [
+    Impairments(),
+    Impairments(delay_s=0.1),
+    Impairments(delay_s=0.05, jitter_s=0.02, loss=0.1, duplicate=0.1, reorder=0.1),
+    Impairments(delay_s=0.02, jitter_s=0.01, jitter_dist="pareto", outages=((0.3, 0.5),)),
+    Impairments(delay_s=0.01, loss=0.2, link="tcp"),
+    Impairments(ge_p_good_to_bad=0.2, ge_p_bad_to_good=0.3, active=((0.2, 0.6),)),
+])
+def test_inbox_skipping_idle_drains_changes_nothing(imp: Impairments) -> None:
+    """The fast path (a drain with nothing pushed and nothing due skips the channel) releases
+    the same messages at the same drains, and leaves the channel in the same state (counters,
+    RNG), as the general path: offer what came in and ask the channel, on every drain."""
+    import random
+
+    inbox, channel = Inbox("k", Channel(imp, seed=3)), Channel(imp, seed=3)
+    rnd = random.Random(0)
+    for k in range(2500):
+        now = k * 1e-3
+        pushed = [b"%d" % k] if k < 2000 and rnd.random() < 0.1 else []
+        for p in pushed:
+            inbox.push(p)
+            channel.offer(p, now)
+        horizon = 0.5e-3 if k % 2 else 0.0
+        assert inbox.drain(now, horizon) == channel.release(now + horizon), k
+        assert inbox.channel.stats() == channel.stats(), k
+    assert channel.delivered > 0
+    for p in (b"a", b"b", b"c", b"d"):  # the RNGs are in step: the same fate for new messages
+        inbox.push(p)
+        channel.offer(p, 3.0)
+    assert inbox.drain(3.0) == channel.release(3.0)
+    assert inbox.drain(13.0) == channel.release(13.0)
+
+
 def test_local_bus_with_protocol_messages() -> None:
     with LocalBus() as bus:
         inbox = bus.subscribe(KEYS.setpoint)
