@@ -187,19 +187,19 @@ class Plant:
 
     def carriage_position(self) -> float:
         """Axial carriage position, m."""
-        return float(self._qpos[self._q_x])
+        return self._qpos.item(self._q_x)
 
     def carriage_velocity(self) -> float:
         """Axial carriage velocity, m/s."""
-        return float(self._qvel[self._v_x])
+        return self._qvel.item(self._v_x)
 
     def rotation_angle(self) -> float:
         """Rotation of the catheter roller, rad."""
-        return float(self._qpos[self._q_th])
+        return self._qpos.item(self._q_th)
 
     def rotation_velocity(self) -> float:
         """Rotation rate, rad/s."""
-        return float(self._qvel[self._v_th])
+        return self._qvel.item(self._v_th)
 
     def tip_position(self) -> float | None:
         """Catheter tip position (m): on ``backlash`` the tip slide, on ``flexible`` the arc length
@@ -209,7 +209,7 @@ class Plant:
             if self._path is None:
                 return None
             return self._catheter_tip_arc() - self._tip_rest
-        return float(self._qpos[self._q_tip])
+        return self._qpos.item(self._q_tip)
 
     def _catheter_tip_arc(self) -> float:
         """Arc length (m) along the vessel of the catheter's distal vertex, from qpos."""
