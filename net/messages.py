@@ -222,11 +222,13 @@ class State(_Message):
     @classmethod
     def make(cls, *, gains_axial: Any, gains_rotation: Any, **fields: Any) -> State:
         """A State from its fields as the slave holds them at the control rate (gains as
-        ``[kp, ki, kd]``). When every float - positions, errors, outputs, gains, times - is a
-        finite Python float, the gains within ``[0, 1000]`` and the mode known, it is built
-        directly (the slave's counters and ids come from its own code); otherwise the
-        validating constructor decides, so a NaN or a bad value still raises naming the field.
-        Same result as the constructor either way (tested).
+        ``[kp, ki, kd]``, or an :class:`AxisGains`, which is validated and immutable and so
+        taken as it is: a sender may pass the same one in every State). When every float -
+        positions, errors, outputs, gains, times - is a finite Python float, the gains within
+        ``[0, 1000]`` and the mode known, it is built directly (the slave's counters and ids
+        come from its own code); otherwise the validating constructor decides, so a NaN or a
+        bad value still raises naming the field. Same result as the constructor either way
+        (tested).
 
         Example:
             >>> st = State.make(x=0.0, xdot=0.0, theta=0.0, thetadot=0.0, ex=0.0, etheta=0.0,

@@ -269,6 +269,8 @@ def _finite(v: Any) -> bool:
 
 
 def _fast_gains(v: Any) -> AxisGains | None:
+    if type(v) is AxisGains:  # validated at construction and immutable: taken as it is
+        return v
     if type(v) is not list or len(v) != 3:
         return None
     kp, ki, kd = v

@@ -43,12 +43,24 @@ from collections import OrderedDict
 
 import numpy as np
 
-from net import Bus, Channel, Command, Keys, LivelinessWatch, ProtocolError, Setpoint, State, Status, decode
+from net import (
+    AxisGains,
+    Bus,
+    Channel,
+    Command,
+    Keys,
+    LivelinessWatch,
+    ProtocolError,
+    Setpoint,
+    State,
+    Status,
+    decode,
+)
 from net import Gains as GainsMsg
 from net import telemetry as tm
 from net.telemetry import Telemetry
 from slave.core import SlaveCore
-from slave.pid import GainError, Gains
+from slave.pid import GainError, Gains, Pid
 from slave.safety import SafetyConfig, Supervisor
 
 log = logging.getLogger("cathlab.slave")
@@ -174,6 +186,9 @@ class SlaveNode:
         #: One-way latency (receiver clock - sender clock, s) of each valid setpoint received.
         self.latencies: list[float] = []
         self._rx: dict[str, tuple[int, int, int]] = {}  # sender -> (first seq, last seq, count)
+        self._rx_span = self._rx_got = 0  # sums over _rx of (last - first + 1) and of count
+        # The State's gains, rebuilt only when a PID's gain_changes counter moves.
+        self._state_gains: tuple[int, int, AxisGains, AxisGains] | None = None
         self._log_budget = 20
         #: (time, what) of every safety event announced: mode changes, tuner lost / back.
         self.events: list[tuple[float, str]] = []
@@ -213,15 +228,20 @@ class SlaveNode:
         self.stats["setpoints_applied"] += 1
 
     def _count_received(self, msg: Setpoint) -> None:
-        first, last, n = self._rx.get(msg.sender, (msg.seq, msg.seq, 0))
-        self._rx[msg.sender] = (min(first, msg.seq), max(last, msg.seq), n + 1)
+        seq = msg.seq
+        old = self._rx.get(msg.sender)
+        first, last, n = (seq, seq, 0) if old is None else old
+        new = (min(first, seq), max(last, seq), n + 1)
+        self._rx[msg.sender] = new
+        # the sums setpoint_loss needs, kept as each sender's span grows (exact: ints)
+        self._rx_span += new[1] - new[0] + 1 - (0 if old is None else old[1] - old[0] + 1)
+        self._rx_got += 1
 
     def setpoint_loss(self) -> float:
         """Fraction of the setpoints sent (seq span of each sender) that never arrived
         (duplicates counted once are not subtracted: duplication can make this negative)."""
-        sent = sum(last - first + 1 for first, last, _ in self._rx.values())
-        got = sum(n for _, _, n in self._rx.values())
-        return 1.0 - got / sent if sent else 0.0
+        sent = self._rx_span
+        return 1.0 - self._rx_got / sent if sent else 0.0
 
     def _on_gains(self, payload: bytes, now: float) -> None:
         try:
@@ -361,13 +381,13 @@ class SlaveNode:
         truth = core.drive.truth()
         pa, pr = core.pid_axial, core.pid_rotation
         self._seq += 1
-        ga, gr = pa.gains, pr.gains
+        ga, gr = self._gains_now(pa, pr)
         sx, sth = core.sp_axial, core.sp_rotation
         return State.make(
             x=truth.x, xdot=truth.xdot, theta=truth.theta, thetadot=truth.thetadot,
             ex=sx - truth.x, etheta=sth - truth.theta,
             ux=pa.output * core.output_scale, utheta=pr.output * core.output_scale,
-            gains_axial=[ga.kp, ga.ki, ga.kd], gains_rotation=[gr.kp, gr.ki, gr.kd],
+            gains_axial=ga, gains_rotation=gr,
             sp_seq=self._last_sp[1] if self._last_sp else -1,
             sp_sender=self._last_sp[0] if self._last_sp else None,
             stale_drops=self.stats["stale_drops"], rejects=self.stats["rejects"],
@@ -375,6 +395,17 @@ class SlaveNode:
             sp_loss=min(1.0, max(0.0, self.setpoint_loss())), sp_x=sx, sp_theta=sth,
             x_t=truth.sample_t, seq=self._seq, sender=self.sender, t=now,
         )
+
+    def _gains_now(self, pa: Pid, pr: Pid) -> tuple[AxisGains, AxisGains]:
+        """The gains in effect as the State carries them; built again only after a gain
+        change (each PID counts its changes), else the immutable pair of the last State."""
+        cached = self._state_gains
+        if cached is None or cached[0] != pa.gain_changes or cached[1] != pr.gain_changes:
+            ga, gr = pa.gains, pr.gains
+            cached = self._state_gains = (
+                pa.gain_changes, pr.gain_changes,
+                AxisGains(kp=ga.kp, ki=ga.ki, kd=ga.kd), AxisGains(kp=gr.kp, ki=gr.ki, kd=gr.kd))
+        return cached[2], cached[3]
 
     def status(self, now: float, rate_hz: float, state: str | None = None,
                note: str | None = None) -> bytes:

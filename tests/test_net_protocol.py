@@ -414,6 +414,22 @@ def test_state_make_builds_what_the_constructor_builds_and_refuses_what_it_refus
             State.make(**{**kw, field: bad})
 
 
+def test_state_make_takes_axis_gains_as_they_are_with_the_same_result_as_lists() -> None:
+    """The slave passes the same AxisGains pair in every State until the gains change: the
+    State (and its bytes on the wire) must be the one the [kp, ki, kd] lists give."""
+    kw: dict[str, Any] = dict(HEADER, x=1e-4, xdot=0.0, theta=0.1, thetadot=0.0, ex=1e-6,
+                              etheta=0.0, ux=0.2, utheta=0.0, sp_seq=3, stale_drops=0,
+                              rejects=0, sim_t=1.0, mode="running", sp_loss=0.0, sp_x=1.01e-4)
+    ga, gr = AxisGains(kp=1.2, ki=1.0, kd=0.01), AxisGains(kp=0.5, ki=0.25, kd=0.0)
+    with_objects = State.make(**kw, gains_axial=ga, gains_rotation=gr)
+    with_lists = State.make(**kw, gains_axial=ga.as_list(), gains_rotation=gr.as_list())
+    assert with_objects == with_lists == State(**kw, gains_axial=ga, gains_rotation=gr)
+    assert with_objects.gains_axial is ga
+    assert with_objects.encode() == with_lists.encode()
+    with pytest.raises(ProtocolError, match="State.x"):  # the other fields are still checked
+        State.make(**{**kw, "x": math.nan}, gains_axial=ga, gains_rotation=gr)
+
+
 def test_setpoint_make_builds_what_the_constructor_builds_and_refuses_what_it_refuses() -> None:
     assert Setpoint.make(**HEADER, x=1e-4, theta=0.0) == Setpoint(**HEADER, x=1e-4, theta=0.0)
     for bad in ({"x": math.nan}, {"x": 0.6}, {"theta": math.inf}, {"seq": -1}):
