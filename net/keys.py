@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from functools import cached_property
 
 from net.protocol import ROLES
 
@@ -29,6 +30,9 @@ _FORBIDDEN_CHARS = set("#?$ \t\r\n")
 @dataclass(frozen=True)
 class Keys:
     """The key expressions of one domain; ``domain`` matches ``[A-Za-z0-9_-]{1,64}``.
+
+    Immutable, so each fixed key is built once, on first use, and kept (nodes publish on
+    them at the control rate).
 
     Example:
         >>> Keys("t42").all
@@ -45,39 +49,39 @@ class Keys:
         if not isinstance(self.domain, str) or not _DOMAIN_RE.fullmatch(self.domain):
             raise ValueError(f"Keys.domain = {self.domain!r}: expected 1..64 characters of [A-Za-z0-9_-]")
 
-    @property
+    @cached_property
     def root(self) -> str:
         """``cathlab/<domain>``."""
         return f"{PREFIX}/{self.domain}"
 
-    @property
+    @cached_property
     def all(self) -> str:
         """Every key of the domain: ``cathlab/<domain>/**`` (for recorders and routers)."""
         return f"{self.root}/**"
 
-    @property
+    @cached_property
     def setpoint(self) -> str:
         """Master → slave setpoints: ``cathlab/<domain>/master/setpoint``."""
         return f"{self.root}/master/setpoint"
 
-    @property
+    @cached_property
     def state(self) -> str:
         """Slave → everyone state: ``cathlab/<domain>/slave/state``."""
         return f"{self.root}/slave/state"
 
-    @property
+    @cached_property
     def measurement(self) -> str:
         """Slave device → controller samples when the PID runs beside the master:
         ``cathlab/<domain>/slave/measurement``."""
         return f"{self.root}/slave/measurement"
 
-    @property
+    @cached_property
     def actuation(self) -> str:
         """Controller → slave device motor commands when the PID runs beside the master:
         ``cathlab/<domain>/master/actuation``."""
         return f"{self.root}/master/actuation"
 
-    @property
+    @cached_property
     def gains(self) -> str:
         """Tuner → slave gain updates: ``cathlab/<domain>/tuner/gains``."""
         return f"{self.root}/tuner/gains"
