@@ -157,17 +157,19 @@ class Trace:
         plant = stack.plant
         self.tip = np.empty(n) if plant.tip_position() is not None else None
         self.gains_log: list = []
-        self._master, self._plant, self._core = stack.master, plant, stack.slave.core
+        self._master, self._core = stack.master, stack.slave.core
         self._pid = self._core.pid_axial
+        self._carriage, self._tip_of = plant.carriage_position, plant.tip_position
         self._changes = -1
 
     def __call__(self, k: int) -> None:
+        pid = self._pid
         self.setpoint[k] = self._master.current[0]
-        self.carriage[k] = self._plant.carriage_position()
-        self.force[k] = self._pid.output
+        self.carriage[k] = self._carriage()
+        self.force[k] = pid.output
         if self.tip is not None:
-            self.tip[k] = self._plant.tip_position()
-        c = self._pid.gain_changes
+            self.tip[k] = self._tip_of()
+        c = pid.gain_changes
         if c != self._changes:
             self._changes = c
             self.gains_log.append((float(self.t[k]), self._core.gains()))
