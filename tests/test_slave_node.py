@@ -64,6 +64,53 @@ def test_state_reports_the_setpoint_loss_seen_by_the_slave() -> None:
     assert last.sp_loss == pytest.approx(0.1)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["m", "m2", "m3"]), st.integers(1, 40)), max_size=60))
+def test_setpoint_loss_kept_running_is_the_loss_of_the_seq_spans(received) -> None:
+    """The running sums give what summing the seq span of every sender gives, whatever the
+    order, the duplicates and the number of senders of the setpoints received."""
+    bus, keys = LocalBus(), Keys("node")
+    node = SlaveNode(SlaveCore.build(PlantParams()), bus, keys)
+    for k, (sender, seq) in enumerate(received):
+        bus.publish(keys.setpoint, Setpoint(x=0.0, theta=0.0, seq=seq, sender=sender,
+                                            t=k * 1e-3).encode())
+        node.step(k * 1e-3)
+    spans = {}
+    for sender, seq in received:
+        lo, hi = spans.get(sender, (seq, seq))
+        spans[sender] = (min(lo, seq), max(hi, seq))
+    sent = sum(hi - lo + 1 for lo, hi in spans.values())
+    assert node.setpoint_loss() == (1.0 - len(received) / sent if sent else 0.0)
+
+
+def test_every_state_carries_the_gains_in_force_when_it_was_sent() -> None:
+    """The State's gains pair is reused until a PID's gains change: each State must still
+    report exactly the gains the PIDs hold at its tick (here the gains change every 7 ms, the
+    State goes out every 10 ms)."""
+    from net import Gains as GainsMsg
+    from net import State, decode
+    from slave.safety import SafetyConfig
+
+    bus, keys = LocalBus(), Keys("node")
+    node = SlaveNode(SlaveCore.build(PlantParams()), bus, keys,
+                     safety=SafetyConfig(max_gain_rate=1e9))
+    states = bus.subscribe(keys.state)
+    checked = 0
+    for k in range(200):
+        if k % 7 == 0:
+            kp = 0.5 + 0.01 * k
+            bus.publish(keys.gains, GainsMsg(axial=[kp, 0.5, 0.01], rotation=[1.0, kp, 0.02],
+                                             source="t", seq=k + 1, sender="t", t=k * 1e-3).encode())
+        node.step(k * 1e-3)
+        for p in states.drain(k * 1e-3):
+            st_ = decode(p, State)
+            held = node.core.gains()
+            assert st_.gains_axial.as_list() == list(held["axial"].as_tuple()), k
+            assert st_.gains_rotation.as_list() == list(held["rotation"].as_tuple()), k
+            checked += 1
+    assert node.stats["gains_applied"] > 20 and checked == 20
+
+
 def test_demo_status_line_shows_latency_and_loss() -> None:
     from cathlab.demo import _status_line
     from net import AxisGains, State
