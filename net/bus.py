@@ -76,10 +76,12 @@ class Inbox:
     So an injected delay is measured from the true arrival, not from the next loop tick.
     ``wait`` blocks until something was pushed, for consumers that are not paced.
 
-    The channel is fed only through this inbox (nothing else may ``offer`` to it): the inbox
-    then knows when the channel's next release is due, and a ``drain`` with nothing pushed and
-    nothing due returns ``[]`` without touching the channel (what the channel would have done
-    then: its counters and RNG are the same either way, tested).
+    The channel is fed only through this inbox (nothing else may ``offer`` to it), so the
+    inbox knows when the channel next releases something (:attr:`release_at`). With nothing
+    pushed since the last drain (:attr:`arrived` empty) and ``now + horizon < release_at``,
+    ``drain(now, horizon)`` returns ``[]`` without touching the channel, which would have
+    released nothing and drawn no random number (tested). A node stepping at the control rate
+    may make that test itself and skip the call.
 
     Example:
         >>> from net.channel import Impairments
@@ -97,9 +99,12 @@ class Inbox:
     ) -> None:
         self.key = key
         self.channel = channel if channel is not None else Channel.passthrough()
-        self._queue: deque[tuple[bytes, float | None]] = deque()
-        # The channel's earliest scheduled release (inf: it holds nothing), kept by drain.
-        self._release_at = _release_time(self.channel)
+        #: (payload, arrival) pushed and not drained yet: the transport appends, the node
+        #: drains; anyone else only tests it for emptiness.
+        self.arrived: deque[tuple[bytes, float | None]] = deque()
+        #: When the channel next releases something already offered to it (``inf``: it holds
+        #: nothing), as of the last drain (set by the node side only).
+        self.release_at = _release_time(self.channel)
         self._on_close = on_close
         self._event = threading.Event()
         # Only a consumer that blocks in wait() needs the event: until one does, push and
@@ -110,14 +115,14 @@ class Inbox:
     def push(self, payload: bytes, arrival: float | None = None) -> None:
         """Enqueue one received payload (transport side; thread-safe, O(1)); ``arrival`` is the
         receiver-clock time it came in, if the transport knows it."""
-        self._queue.append((payload, arrival))
+        self.arrived.append((payload, arrival))
         if self._waited:
             self._event.set()
 
     def wait(self, timeout: float | None = None) -> bool:
         """Block until a payload was pushed since the last drain (or ``timeout`` s passed)."""
         self._waited = True  # before looking: a push from now on sets the event
-        if self._queue:
+        if self.arrived:
             return True
         return self._event.wait(timeout)
 
@@ -135,8 +140,8 @@ class Inbox:
         """
         if not horizon >= 0.0:
             raise ValueError(f"horizon = {horizon!r}: expected >= 0 s")
-        queue = self._queue
-        if not queue and self._release_at > now + horizon:
+        queue = self.arrived
+        if not queue and self.release_at > now + horizon:
             return []  # nothing pushed, nothing due: the channel would release nothing
         channel = self.channel
         if self._waited and self._event.is_set():  # clear() takes a lock: only when set
@@ -145,7 +150,7 @@ class Inbox:
             payload, arrival = queue.popleft()
             channel.offer(payload, now if arrival is None or arrival > now else arrival)
         out = channel.release(now + horizon)
-        self._release_at = _release_time(channel)
+        self.release_at = _release_time(channel)
         return out
 
     def close(self) -> None:
@@ -157,7 +162,7 @@ class Inbox:
             self._on_close(self)
 
     def __repr__(self) -> str:
-        return f"Inbox({self.key!r}, queued={len(self._queue)}, {self.channel.stats()})"
+        return f"Inbox({self.key!r}, queued={len(self.arrived)}, {self.channel.stats()})"
 
 
 def _release_time(channel: Channel) -> float:

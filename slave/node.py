@@ -310,14 +310,26 @@ class SlaveNode:
 
     # -- the loop --------------------------------------------------------------------------
     def step(self, now: float) -> None:
-        """One control period at time ``now`` (this node's clock, s)."""
+        """One control period at time ``now`` (this node's clock, s).
+
+        An inbox with nothing arrived and nothing due by ``now`` (+ the half-tick horizon) is
+        not drained: by the :class:`~net.bus.Inbox` contract that drain returns nothing and
+        changes nothing (nearly every tick: setpoints come every 10 ms, gains and commands
+        rarely)."""
         h = self._horizon
-        for p in self._sp_inbox.drain(now, h):
-            self._on_setpoint(p, now)
-        for p in self._gains_inbox.drain(now, h):
-            self._on_gains(p, now)
-        for p in self._cmd_inbox.drain(now):
-            self._on_command(p, now)
+        due = now + h
+        inbox = self._sp_inbox
+        if inbox.arrived or inbox.release_at <= due:
+            for p in inbox.drain(now, h):
+                self._on_setpoint(p, now)
+        inbox = self._gains_inbox
+        if inbox.arrived or inbox.release_at <= due:
+            for p in inbox.drain(now, h):
+                self._on_gains(p, now)
+        inbox = self._cmd_inbox
+        if inbox.arrived or inbox.release_at <= now:
+            for p in inbox.drain(now):
+                self._on_command(p, now)
         core = self.core
         ticks = core.ticks
         if ticks % 100 == 0:

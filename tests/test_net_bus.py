@@ -120,9 +120,10 @@ def test_inbox_horizon_releases_on_the_nearest_tick() -> None:
     Impairments(ge_p_good_to_bad=0.2, ge_p_bad_to_good=0.3, active=((0.2, 0.6),)),
 ])
 def test_inbox_skipping_idle_drains_changes_nothing(imp: Impairments) -> None:
-    """The fast path (a drain with nothing pushed and nothing due skips the channel) releases
+    """The fast path (a drain with nothing arrived and nothing due skips the channel) releases
     the same messages at the same drains, and leaves the channel in the same state (counters,
-    RNG), as the general path: offer what came in and ask the channel, on every drain."""
+    RNG), as the general path: offer what came in and ask the channel, on every drain. A drain
+    the public test (``arrived``, ``release_at``) calls idle releases nothing."""
     import random
 
     inbox, channel = Inbox("k", Channel(imp, seed=3)), Channel(imp, seed=3)
@@ -134,8 +135,11 @@ def test_inbox_skipping_idle_drains_changes_nothing(imp: Impairments) -> None:
             inbox.push(p)
             channel.offer(p, now)
         horizon = 0.5e-3 if k % 2 else 0.0
-        assert inbox.drain(now, horizon) == channel.release(now + horizon), k
+        idle = not inbox.arrived and inbox.release_at > now + horizon  # a node may skip it
+        released = inbox.drain(now, horizon)
+        assert released == channel.release(now + horizon), k
         assert inbox.channel.stats() == channel.stats(), k
+        assert not (idle and released), k
     assert channel.delivered > 0
     for p in (b"a", b"b", b"c", b"d"):  # the RNGs are in step: the same fate for new messages
         inbox.push(p)
