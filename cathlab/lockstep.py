@@ -160,15 +160,20 @@ class Trace:
         self._master, self._core = stack.master, stack.slave.core
         self._pid = self._core.pid_axial
         self._carriage, self._tip_of = plant.carriage_position, plant.tip_position
+        # writes through memoryviews of the arrays: the same float64s, cheaper than ndarray's
+        # item assignment at one write per array per tick
+        self._rows = (memoryview(self.setpoint), memoryview(self.carriage),
+                      memoryview(self.force), None if self.tip is None else memoryview(self.tip))
         self._changes = -1
 
     def __call__(self, k: int) -> None:
         pid = self._pid
-        self.setpoint[k] = self._master.current[0]
-        self.carriage[k] = self._carriage()
-        self.force[k] = pid.output
-        if self.tip is not None:
-            self.tip[k] = self._tip_of()
+        setpoint, carriage, force, tip = self._rows
+        setpoint[k] = self._master.current[0]
+        carriage[k] = self._carriage()
+        force[k] = pid.output
+        if tip is not None:
+            tip[k] = self._tip_of()
         c = pid.gain_changes
         if c != self._changes:
             self._changes = c
