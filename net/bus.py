@@ -28,6 +28,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 import threading
 from abc import ABC, abstractmethod
 from collections import deque
@@ -75,6 +76,13 @@ class Inbox:
     So an injected delay is measured from the true arrival, not from the next loop tick.
     ``wait`` blocks until something was pushed, for consumers that are not paced.
 
+    The channel is fed only through this inbox (nothing else may ``offer`` to it), so the
+    inbox knows when the channel next releases something (:attr:`release_at`). With nothing
+    pushed since the last drain (:attr:`arrived` empty) and ``now + horizon < release_at``,
+    ``drain(now, horizon)`` returns ``[]`` without touching the channel, which would have
+    released nothing and drawn no random number (tested). A node stepping at the control rate
+    may make that test itself and skip the call.
+
     Example:
         >>> from net.channel import Impairments
         >>> inbox = Inbox("k", Channel(Impairments(delay_s=0.1), seed=0))
@@ -91,7 +99,12 @@ class Inbox:
     ) -> None:
         self.key = key
         self.channel = channel if channel is not None else Channel.passthrough()
-        self._queue: deque[tuple[bytes, float | None]] = deque()
+        #: (payload, arrival) pushed and not drained yet: the transport appends, the node
+        #: drains; anyone else only tests it for emptiness.
+        self.arrived: deque[tuple[bytes, float | None]] = deque()
+        #: When the channel next releases something already offered to it (``inf``: it holds
+        #: nothing), as of the last drain (set by the node side only).
+        self.release_at = _release_time(self.channel)
         self._on_close = on_close
         self._event = threading.Event()
         # Only a consumer that blocks in wait() needs the event: until one does, push and
@@ -102,14 +115,14 @@ class Inbox:
     def push(self, payload: bytes, arrival: float | None = None) -> None:
         """Enqueue one received payload (transport side; thread-safe, O(1)); ``arrival`` is the
         receiver-clock time it came in, if the transport knows it."""
-        self._queue.append((payload, arrival))
+        self.arrived.append((payload, arrival))
         if self._waited:
             self._event.set()
 
     def wait(self, timeout: float | None = None) -> bool:
         """Block until a payload was pushed since the last drain (or ``timeout`` s passed)."""
         self._waited = True  # before looking: a push from now on sets the event
-        if self._queue:
+        if self.arrived:
             return True
         return self._event.wait(timeout)
 
@@ -127,15 +140,18 @@ class Inbox:
         """
         if not horizon >= 0.0:
             raise ValueError(f"horizon = {horizon!r}: expected >= 0 s")
-        queue, channel = self._queue, self.channel
-        if not queue and channel.is_passthrough:
-            return []
+        queue = self.arrived
+        if not queue and self.release_at > now + horizon:
+            return []  # nothing pushed, nothing due: the channel would release nothing
+        channel = self.channel
         if self._waited and self._event.is_set():  # clear() takes a lock: only when set
             self._event.clear()
         while queue:
             payload, arrival = queue.popleft()
             channel.offer(payload, now if arrival is None or arrival > now else arrival)
-        return channel.release(now + horizon)
+        out = channel.release(now + horizon)
+        self.release_at = _release_time(channel)
+        return out
 
     def close(self) -> None:
         """Stop receiving (undeclares the subscription); idempotent."""
@@ -146,7 +162,13 @@ class Inbox:
             self._on_close(self)
 
     def __repr__(self) -> str:
-        return f"Inbox({self.key!r}, queued={len(self._queue)}, {self.channel.stats()})"
+        return f"Inbox({self.key!r}, queued={len(self.arrived)}, {self.channel.stats()})"
+
+
+def _release_time(channel: Channel) -> float:
+    """When ``channel`` next releases something (``inf``: it holds nothing)."""
+    t = channel.next_release()
+    return math.inf if t is None else t
 
 
 class LivelinessToken:
