@@ -57,7 +57,8 @@ def nan() -> None:
 
     def make(cls, *, gains_axial, gains_rotation, **fields):
         obj = object.__new__(cls)
-        ga, gr = (AxisGains(kp=g[0], ki=g[1], kd=g[2]) for g in (gains_axial, gains_rotation))
+        ga, gr = (g if isinstance(g, AxisGains) else AxisGains(kp=g[0], ki=g[1], kd=g[2])
+                  for g in (gains_axial, gains_rotation))  # the slave hands its pairs as is
         obj.__dict__.update(_STATE_DEFAULTS, **fields, gains_axial=ga, gains_rotation=gr)
         return obj
 

@@ -57,7 +57,7 @@ def _soak(path: Path) -> list[str]:
         return ["No soak figures yet: run `make soak MINUTES=30`."]
     s = json.loads(path.read_text())
     p = s["plan"]
-    verdict = ("every criterion passed" if not s["failed"]
+    verdict = ("Every criterion passed" if not s["failed"]
                else "FAILED: " + ", ".join(s["failed"]))
     lines = [f"`make soak MINUTES={s['minutes']:g}` on {s['date']} (`tests/soak.py`; a 2-minute "
              "version runs in `make test`): router, slave, tuner and master on network-namespace "
@@ -65,7 +65,8 @@ def _soak(path: Path) -> list[str]:
              f"{s['state_hz']:g} Hz, a 0.2 Hz sine target, the DRL "
              f"tuner restarted every {p['tuner_restart_s']:g} s ({s['tuner_restarts']} restarts), "
              f"the master's or the tuner's link cut for {p['flap_s']:g} s every "
-             f"{p['flap_every_s']:g} s ({s['link_flaps']} flaps). {verdict}.", "",
+             f"{p['flap_every_s']:g} s ({s['link_flaps']} flaps). {verdict}."
+             + (f" Note: {s['note']}." if s.get("note") else ""), "",
              f"| process | RSS after the {p['warmup_s']:g} s warm-up (MB) | RSS at the end (MB) "
              "| growth (%) |", "|---|---|---|---|"]
     for name, r in s["rss"].items():
