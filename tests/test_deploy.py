@@ -517,13 +517,14 @@ def _demo(profile: str, tmp_path: Path, env: dict[str, str]) -> Stack:
 
 
 def _check_recordings(stack: Stack, run: str) -> None:
-    """Each node wrote /data/recordings/<run>.<role>.rrd (the volume), complete, one recording."""
+    """Each node wrote /data/recordings/<run>.<role>.rrd (the volume), complete, one recording
+    (without rerun's footer, as every process's file unless --record-footer)."""
     from net.telemetry import read_recording_ids, verify_recording
 
     ids = set()
     for role in NODES:
         path = stack.workdir / "recordings" / f"{run}.{role}.rrd"
-        verify_recording(path)
+        verify_recording(path, check_footers=False)
         ids |= {str(i) for i in read_recording_ids(path)}
     assert ids == {run}, ids
 

@@ -145,7 +145,9 @@ def test_packet_loss_on_tcp_and_udp_links_against_the_channel_model(tmp_path: Pa
     # UDP: a lost packet is a lost message; the latency of what arrives is the clean link's.
     assert 0.03 < udp.message_loss < 0.075, udp
     assert abs(udp_model.message_loss - udp.message_loss) <= 0.02, (udp_model, udp)
-    assert abs(udp_model.p99_ms - udp.p99_ms) <= 0.2 * udp.p99_ms, (udp_model, udp)
+    # within 20 % or 0.5 ms: at a ~1 ms p99 a few hundred us are the scheduling of the moment
+    # (1.28 vs 1.03 ms seen once under CPU steal, 12 % apart otherwise)
+    assert abs(udp_model.p99_ms - udp.p99_ms) <= max(0.2 * udp.p99_ms, 0.5), (udp_model, udp)
     # TCP: (almost) nothing is lost; the loss became retransmission delay and head-of-line
     # blocking, two orders of magnitude above the UDP link's tail.
     assert tcp.message_loss < 0.02 and tcp.p99_ms > 20 * udp.p99_ms, (tcp, udp)

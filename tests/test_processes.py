@@ -229,7 +229,10 @@ def test_protocol_doc_client_works(cluster):
     x = float(out.stdout.split("x = ")[1].split(" mm")[0])
     assert 0.1 < x < 0.35  # the slave moved toward 0.2 mm
     slave.stop()
-    assert slave.result()["setpoints_applied"] == 300
+    # every setpoint applied but the few the client's publisher may drop under load: the doc's
+    # client keeps Zenoh's default congestion control, drop (298 and 299 of 300 seen on a
+    # loaded 2-core machine, 300 otherwise)
+    assert 297 <= slave.result()["setpoints_applied"] <= 300
 
 
 def test_the_pid_beside_the_master_runs_as_processes_and_agrees_with_lockstep(cluster):
