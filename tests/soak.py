@@ -80,13 +80,13 @@ class Plan:
 
 
 def _rss_kb(pid: int) -> int | None:
+    """Resident set size in kB (``None``: the process is gone)."""
+    import psutil
+
     try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1])
-    except (FileNotFoundError, ProcessLookupError):
+        return psutil.Process(pid).memory_info().rss // 1024
+    except psutil.Error:
         return None
-    return None
 
 
 class Soak:

@@ -55,9 +55,8 @@ def main(endpoint: str, domain: str, out: str, window_s: float = 10.0) -> int:
                                 "gains": w["gains"]}, separators=(",", ":")) + "\n")
             f.flush()
 
-        w, w_end = fresh(), time.monotonic() + window_s
-        while not stop:
-            now = time.monotonic()
+        def take(w: dict, now: float) -> None:
+            """Count into window ``w`` what every subscription has delivered by ``now``."""
             for kind, inbox in subs.items():
                 for p in inbox.drain(now):
                     if nonfinite(raw_sender(p)[0]):
@@ -75,19 +74,17 @@ def main(endpoint: str, domain: str, out: str, window_s: float = 10.0) -> int:
                     e = abs(s.x - s.sp_x)
                     w["err_sum"] += e
                     w["err_max"] = max(w["err_max"], e)
+
+        w, w_end = fresh(), time.monotonic() + window_s
+        while not stop:
+            now = time.monotonic()
+            take(w, now)
             if now >= w_end:
                 write(w, now)
                 w, w_end = fresh(), w_end + window_s
             time.sleep(0.002)
-        # what arrived between the last drain and the signal
         now = time.monotonic()
-        for p in subs["state"].drain(now + 1.0):
-            try:
-                s = decode(p, State)
-            except ProtocolError:
-                continue
-            w["states"][s.sender] += 1
-            total[s.sender] += 1
+        take(w, now + 1.0)  # what arrived between the last drain and the signal
         write(w, now)
         f.write(json.dumps({"k": "end", "r": now, "states": dict(total)}) + "\n")
     return 0
