@@ -121,6 +121,10 @@ class RunResult:
     tip_metrics: RunMetrics | None = field(repr=False, default=None)
     gains_log: list = field(default_factory=list, repr=False)
     link: dict = field(default_factory=dict)
+    #: the gains in effect at the end, per axis (read from the slave, trace or not)
+    final_gains: dict = field(default_factory=dict)
+    #: the scenario's run time (s), without the settle ticks
+    duration_s: float = 0.0
 
     def summary(self) -> dict:
         """The JSON summary of ``cathlab run --json``."""
@@ -129,7 +133,7 @@ class RunResult:
             "tuner": self.tuner,
             "seed": self.seed,
             "plant": self.scenario.plant.variant,
-            "duration_s": float(self.t[-1]),
+            "duration_s": float(self.duration_s),
             **self.metrics.summary(),
         }
         if self.tip_metrics is not None:
@@ -137,7 +141,7 @@ class RunResult:
             out["tip"] = {k: tm[k] for k in ("final_error_mm", "rms_error_mm", "max_error_mm")}
         out["final_gains"] = {
             axis: dict(zip(("kp", "ki", "kd"), g.as_tuple(), strict=True))
-            for axis, g in (self.gains_log[-1][1].items() if self.gains_log else [])
+            for axis, g in self.final_gains.items()
         }
         out["topology"] = self.scenario.network.topology
         out["link"] = self.link
@@ -223,4 +227,5 @@ def result_of(stack: Stack, rec: Trace, tuner: Tuner, *, duration: float) -> Run
     return RunResult(scenario=stack.scenario, tuner=getattr(tuner, "name", type(tuner).__name__),
                      seed=stack.seed, t=rec.t, setpoint=rec.setpoint, carriage=rec.carriage,
                      tip=rec.tip, force=rec.force, metrics=metrics, tip_metrics=tip_metrics,
-                     gains_log=rec.gains_log, link=link)
+                     gains_log=rec.gains_log, link=link, final_gains=slave.core.gains(),
+                     duration_s=float(duration))

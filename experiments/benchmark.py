@@ -128,8 +128,7 @@ def run_task(task: Task) -> dict[str, Any]:
         tuner = TunedGains(task.method, {"axial": g, "rotation": s.controller.rotation})
     r = run_lockstep(s, tuner=tuner, seed=task.eval_seed, trace=False)
     fe = r.metrics.final_errors_mm()[task.warmup:]
-    final = r.summary()["final_gains"]["axial"] if r.gains_log else dict(
-        zip(("kp", "ki", "kd"), s.controller.axial.as_tuple(), strict=True))
+    final = r.summary()["final_gains"]["axial"]
     return {"condition": task.condition, "family": FAMILY_OF[task.condition],
             "method": task.method, "train_seed": task.train_seed, "eval_seed": task.eval_seed,
             "final_error_mm": float(np.mean(fe)) if fe.size else math.nan,

@@ -105,6 +105,13 @@ def test_small_suite_end_to_end_is_resumable(tmp_path: Path):
     assert methods == {"fixed", "zn", "fuzzy", "oracle", "drl"}
     assert {r["condition"] for r in rows} == {"nominal", "mass_x2", "loop_50"}
     assert all(math.isfinite(float(r["final_error_mm"])) for r in rows)
+    with (out / "tuned.csv").open() as fh:  # a row's gains are the ones its method ran with
+        tuned = {(t["condition"], t["method"]): tuple(float(t[k]) for k in ("kp", "ki", "kd"))
+                 for t in csv.DictReader(fh)}
+    for r in rows:
+        if r["method"] in ("zn", "oracle"):
+            got = tuple(float(r[k]) for k in ("kp", "ki", "kd"))
+            assert got == pytest.approx(tuned[r["condition"], r["method"]], rel=1e-9), r
     for name in ("table.md", "profiles.png", "meta.json", "tuned.csv"):
         assert (out / name).stat().st_size > 0
     before = (out / "results.csv").read_text()

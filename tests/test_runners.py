@@ -136,3 +136,17 @@ def test_the_env_runs_the_master_side_topology_and_lossy_gains():
         assert np.isfinite(r)
     assert env.stack.tuner.published >= env.episode_steps
     assert env.stack.slave.stats["gains_applied"] < env.stack.tuner.published  # half were lost
+
+
+@pytest.mark.parametrize("trace", [True, False])
+def test_the_summary_reports_the_gains_in_effect_with_or_without_a_trace(trace):
+    """A tuner's gains are the run's final gains whether the per-tick trace was kept or not (the
+    benchmark runs without it; its CSV used to show the base gains for every method)."""
+    from slave import Gains
+
+    s = _scenario()
+    tuned = Gains(*GAINS)
+    r = run_lockstep(s, tuner=FixedTuner({"axial": tuned, "rotation": s.controller.rotation}),
+                     trace=trace)
+    assert tuned != s.controller.axial
+    assert r.summary()["final_gains"]["axial"] == dict(zip(("kp", "ki", "kd"), GAINS, strict=True))
