@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -58,8 +60,22 @@ def iqm(x: np.ndarray) -> float:
     return float(metrics.aggregate_iqm(np.asarray(x, dtype=float)))
 
 
+@contextmanager
+def _global_rng(seed: int) -> Iterator[None]:
+    """numpy's global RNG seeded with ``seed`` inside, restored after. rliable 1.2's
+    ``StratifiedBootstrap.update_indices`` draws with ``np.random.choice`` and ignores the
+    ``random_state`` it is given, so without this a CI changes from call to call."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def iqm_ci(runs_by_task: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
-    """IQM and its stratified-bootstrap 95 % CI of a ``(runs, tasks)`` score matrix."""
+    """IQM and its stratified-bootstrap 95 % CI of a ``(runs, tasks)`` score matrix; the same
+    scores and ``seed`` give the same CI."""
     from rliable import library as rly
     from rliable import metrics
 
@@ -69,9 +85,10 @@ def iqm_ci(runs_by_task: np.ndarray, seed: int = 0) -> tuple[float, float, float
     if m.shape[0] < 2:
         v = iqm(m.ravel())
         return v, v, v
-    point, ci = rly.get_interval_estimates(
-        {"x": m}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS,
-        random_state=np.random.RandomState(seed))
+    with _global_rng(seed):
+        point, ci = rly.get_interval_estimates(
+            {"x": m}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS,
+            random_state=np.random.RandomState(seed))
     return float(point["x"][0]), float(ci["x"][0][0]), float(ci["x"][1][0])
 
 
@@ -344,7 +361,8 @@ def profiles_png(rows: list[dict[str, Any]], path: Path) -> Path:
     taus = np.linspace(0.0, 1.5, 61)
     fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
     if score:
-        dist, cis = rly.create_performance_profile(score, taus)
+        with _global_rng(0):
+            dist, cis = rly.create_performance_profile(score, taus)
         for m in score:
             ax.plot(taus, dist[m], label=m)
             ax.fill_between(taus, cis[m][0], cis[m][1], alpha=0.15)

@@ -36,6 +36,23 @@ def _rows(drl: dict[tuple[str, int], float], *, unstable: tuple = ()) -> list[di
     return rows
 
 
+def test_the_bootstrap_cis_are_reproducible_and_leave_numpy_s_global_rng_alone():
+    """The same scores give the same CI, call after call (rliable 1.2's stratified bootstrap
+    draws from numpy's global RNG and ignores its random_state: two runs of the same benchmark
+    printed different CIs), and the caller's global RNG state is what it was."""
+    import numpy as np
+
+    from experiments.bench_report import iqm_ci
+
+    scores = np.random.default_rng(1).random((15, 2))
+    np.random.seed(7)
+    expected_next = np.random.random()
+    np.random.seed(7)
+    first = iqm_ci(scores)
+    assert np.random.random() == expected_next
+    assert iqm_ci(scores) == first and iqm_ci(scores, seed=1) != first
+
+
 def test_verdicts_need_every_condition_and_every_run_stable():
     good = {(c, ts): 0.0025 for c in ("nominal", "mass_x2") for ts in range(5)}
     v = verdicts(_rows(good))
