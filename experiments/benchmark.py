@@ -258,7 +258,8 @@ class Benchmark:
         table = write_outputs(rows, self.out)
         meta = {"suite": asdict(self.suite), "base": self.base.name,
                 "policies": self.policies, "methods": list(self.methods),
-                "wall_s": time.perf_counter() - t0}
+                # this invocation's: a resumed one reports only what it ran (tuning, runs, tables)
+                "runs_this_invocation": len(tasks), "wall_s": time.perf_counter() - t0}
         from experiments.reproduce import versions, write_json_atomic
 
         write_json_atomic(self.out / "meta.json", {**meta, "versions": versions()})
