@@ -282,6 +282,33 @@ def paired(rows: list[dict[str, Any]], method: str, against: str = "zn",
             "wilcoxon_p": p, "wins": int(np.sum(d <= 0))}
 
 
+def gain_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Whether a method ends at different gains on different conditions: per method (ZN and
+    the oracle first, then the learned ones) and training seed, the final axial gains per
+    condition (its lowest evaluation seed's run) and how many distinct gain sets (4 significant
+    digits) its runs ended at. A policy that drives every condition to one corner has 1."""
+    def gains(r: dict[str, Any]) -> tuple[float, float, float]:
+        return (_f(r, "kp"), _f(r, "ki"), _f(r, "kd"))
+
+    methods = [m for m in ("zn", "oracle") if any(r["method"] == m for r in rows)]
+    methods += sorted({r["method"] for r in rows} - set(FIXED))
+    out = []
+    for m in methods:
+        mine = [r for r in rows if r["method"] == m]
+        for ts in sorted({r["train_seed"] for r in mine}, key=int):
+            runs = [r for r in mine if r["train_seed"] == ts]
+            first: dict[str, dict[str, Any]] = {}
+            for r in runs:
+                c = r["condition"]
+                if c not in first or int(r["eval_seed"]) < int(first[c]["eval_seed"]):
+                    first[c] = r
+            distinct = {tuple(float(f"{g:.4g}") for g in gains(r)) for r in runs}
+            out.append({"method": m, "train_seed": int(ts), "runs": len(runs),
+                        "distinct": len(distinct),
+                        "gains": {c: gains(r) for c, r in first.items()}})
+    return out
+
+
 def report_lines(folder: Path, rel: str) -> list[str]:
     """The benchmark's section of ``cathlab report``: every verdict recomputed from
     ``folder/results.csv``."""
@@ -323,6 +350,23 @@ def report_lines(folder: Path, rel: str) -> list[str]:
         lines.append(f"| {r['method']} | {r['train_seed']} | {r['geo_ratio']:.3f} | "
                      f"{r['wins']}/{r['conditions']} | {'yes' if r['stable'] else '**no**'} | "
                      f"{r['max_error_mm']:.3f} |")
+    table = gain_table(rows)
+    if table:
+        order = {c: i for i, c in enumerate(FAMILY_OF)}
+        conds = sorted(dict.fromkeys(c for t in table for c in t["gains"]),
+                       key=lambda c: order.get(c, len(order)))
+        cols = [f"{t['method']} s{t['train_seed']}" if t["method"] in learned else t["method"]
+                for t in table]
+        lines += ["", "Final axial gains (kp, ki, kd) per condition, from each method's first "
+                  "evaluation seed: a policy that adapts ends at different gains on different "
+                  "conditions; the last row counts the distinct gain sets its runs ended at.", "",
+                  "| condition | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+        for c in conds:
+            cells = [", ".join(f"{g:.3g}" for g in t["gains"][c]) if c in t["gains"] else "-"
+                     for t in table]
+            lines.append(f"| {c} | " + " | ".join(cells) + " |")
+        lines.append("| distinct / runs | " + " | ".join(f"{t['distinct']} / {t['runs']}"
+                                                        for t in table) + " |")
     return lines
 
 

@@ -85,6 +85,24 @@ def test_seed_table_names_each_policy_and_its_stability():
     assert table[2]["max_error_mm"] == 3.0
 
 
+def test_gain_table_shows_whether_a_policy_ends_at_different_gains_per_condition():
+    """Seed 0 ends at one gain set everywhere (it does not adapt), seed 1 at one per condition;
+    the table shows each policy's gains per condition, from its first evaluation seed."""
+    from experiments.bench_report import gain_table
+
+    rows = _rows({(c, ts): 0.005 for c in ("nominal", "mass_x2") for ts in range(2)})
+    for r in rows:
+        if r["method"] == "drl" and r["train_seed"] == "1":
+            r["kp"] = "2" if r["condition"] == "mass_x2" else "1.5"
+        if r["method"] == "zn" and r["condition"] == "mass_x2":
+            r["kd"] = "0.25"
+    t = gain_table(rows)
+    assert [(r["method"], r["train_seed"], r["distinct"], r["runs"]) for r in t] == [
+        ("zn", 0, 2, 4), ("oracle", 0, 1, 4), ("drl", 0, 1, 4), ("drl", 1, 2, 4)]
+    assert t[3]["gains"] == {"nominal": (1.5, 1.0, 1.0), "mass_x2": (2.0, 1.0, 1.0)}
+    assert t[0]["gains"]["mass_x2"] == (1.0, 1.0, 0.25)
+
+
 def test_report_recomputes_the_verdicts_from_the_csv(tmp_path: Path):
     from cathlab.cli import main as cathlab_main
 
