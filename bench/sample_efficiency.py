@@ -281,7 +281,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps({"budgets": args.budgets, "seeds": args.seeds,
                                          "timing": {"raw_s": raw, "ours_s": ours},
-                                         "table": table, "results": results}, indent=1,
+                                         "table": table, "results": results,
+                                         "zn": {f"{c}/{k}": e for (c, k), e in zn.items()}},
+                                        indent=1,
                                         default=str))
     return 0
 
