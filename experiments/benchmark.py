@@ -128,13 +128,13 @@ def run_task(task: Task) -> dict[str, Any]:
         tuner = TunedGains(task.method, {"axial": g, "rotation": s.controller.rotation})
     r = run_lockstep(s, tuner=tuner, seed=task.eval_seed, trace=False)
     fe = r.metrics.final_errors_mm()[task.warmup:]
-    final = r.summary()["final_gains"]["axial"]
+    final = r.final_gains["axial"]  # the gains in effect at the end (no need for the summary)
     return {"condition": task.condition, "family": FAMILY_OF[task.condition],
             "method": task.method, "train_seed": task.train_seed, "eval_seed": task.eval_seed,
             "final_error_mm": float(np.mean(fe)) if fe.size else math.nan,
             "max_error_mm": float(r.metrics.max_error_mm),
             "unstable": bool(r.metrics.max_error_mm > UNSTABLE_MM),
-            "kp": final["kp"], "ki": final["ki"], "kd": final["kd"]}
+            "kp": final.kp, "ki": final.ki, "kd": final.kd}
 
 
 def tune_task(job: tuple[dict, str | None, str, str, int, Suite]) -> dict[str, Any]:

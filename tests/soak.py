@@ -15,7 +15,7 @@ started; every ``flap_every_s`` the link of the master or of the tuner (in turn)
 
 What it reports (:func:`figures`), each judged by :data:`CRITERIA`:
 
-* RSS per process, sampled every ``sample_s`` from ``/proc``: the median of the samples just
+* RSS per process, sampled every ``sample_s`` (psutil): the median of the samples just
   after ``warmup_s`` against the median of the last ones. The tuner, restarted, is judged across
   its instances: the last instance's RSS at its end against the first one's at its end (the
   same age), so a leak in what the tuner is handed at start-up shows;
@@ -66,6 +66,12 @@ class Plan:
     sample_s: float = 2.0
     window_s: float = 10.0
 
+    @property
+    def process_s(self) -> float:
+        """How long the setpoint table and the master last: the soak plus 2 min of slack for
+        start-up and shut-down (they must outlive it)."""
+        return self.minutes * 60 + 120
+
     @classmethod
     def for_minutes(cls, minutes: float, **kw) -> Plan:
         """The default plan of a ``minutes``-long soak: the warm-up is a tenth of it (30 s to
@@ -102,9 +108,8 @@ class Soak:
         self.exits: dict[str, int | None] = {}
 
     def _sets(self) -> list[str]:
-        length = self.plan.minutes * 60 + 120
         sets = [s for s in SETS if not s.startswith(("setpoints.duration_s", "network.state_hz"))]
-        sets.append(f"setpoints.duration_s={length:g}")
+        sets.append(f"setpoints.duration_s={self.plan.process_s:g}")
         if self.plan.state_hz is not None:
             sets.append(f"network.state_hz={self.plan.state_hz:g}")
         return [a for s in sets for a in ("--set", s)]
@@ -112,7 +117,7 @@ class Soak:
     def _start(self, role: str, name: str) -> Proc:
         extra = {"slave": [],
                  "master": ["--source-origin", repr(self.origin),
-                            "--duration", f"{self.plan.minutes * 60 + 120:g}"],
+                            "--duration", f"{self.plan.process_s:g}"],
                  "tuner": ["--tuner", "drl", "--policy", str(POLICY)]}[role]
         args = [SCENARIO, *self._sets(), "--time-origin", repr(self.origin),
                 "--record", str(self.workdir / f"{name}.rrd"), "--recording-id", self.recording_id,
@@ -164,8 +169,8 @@ class Soak:
             while (now := time.monotonic()) < end:
                 if now >= next_sample:
                     self._sample(now - t0, {"router": place.router, "slave": slave,
-                                            "master": master, "monitor": monitor})
-                    self._sample(now - t0, {self.tuners[-1][0]: self.tuners[-1][1]})
+                                            "master": master, "monitor": monitor,
+                                            self.tuners[-1][0]: self.tuners[-1][1]})
                     next_sample += plan.sample_s
                     for name, p in (("slave", slave), ("master", master), ("router", place.router)):
                         if p.proc.poll() is not None:

@@ -14,13 +14,18 @@ from cathlab.realtime import Pacer
 from procs import ROOT
 
 
-def test_pacer_uses_absolute_deadlines_without_drift():
+def _virtual_pacer(period: float = 0.001) -> tuple[Pacer, list[float]]:
+    """A pacer on a virtual clock (``clock[0]``, s) whose sleep advances that clock."""
     clock = [0.0]
 
     def sleep(dt):
         clock[0] += dt
 
-    p = Pacer(0.001, clock=lambda: clock[0], sleep=sleep)
+    return Pacer(period, clock=lambda: clock[0], sleep=sleep), clock
+
+
+def test_pacer_uses_absolute_deadlines_without_drift():
+    p, clock = _virtual_pacer()
     wakes = []
     for k in range(1000):
         wakes.append(p.wait())
@@ -36,12 +41,7 @@ def test_pacer_uses_absolute_deadlines_without_drift():
 
 
 def test_pacer_counts_consecutive_misses_as_one_burst():
-    clock = [0.0]
-
-    def sleep(dt):
-        clock[0] += dt
-
-    p = Pacer(0.001, clock=lambda: clock[0], sleep=sleep)
+    p, clock = _virtual_pacer()
     for k in range(1000):
         p.wait()
         # one 50 ms stall at tick 100 (the loop was off the CPU), one slow tick at tick 500
@@ -61,12 +61,7 @@ def test_pacer_memory_does_not_grow_with_ticks():
     list of every tick's lateness grew ~32 bytes per tick, ~115 MB an hour)."""
     import tracemalloc
 
-    clock = [0.0]
-
-    def sleep(dt):
-        clock[0] += dt
-
-    p = Pacer(0.001, clock=lambda: clock[0], sleep=sleep)
+    p, clock = _virtual_pacer()
     rng = np.random.default_rng(0)
     late = rng.exponential(50e-6, 300_000)
 
@@ -86,12 +81,7 @@ def test_pacer_memory_does_not_grow_with_ticks():
 
 
 def test_pacer_lateness_percentiles_match_the_samples():
-    clock = [0.0]
-
-    def sleep(dt):
-        clock[0] += dt
-
-    p = Pacer(0.001, clock=lambda: clock[0], sleep=sleep)
+    p, clock = _virtual_pacer()
     rng = np.random.default_rng(1)
     work = rng.uniform(0.0, 0.0008, 20_000)
     work[::500] = 0.003  # a few overruns: the next wake-ups are late
