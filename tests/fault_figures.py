@@ -10,15 +10,26 @@ case's row. Every figure comes from something observed, never from an assumption
 * **vs ref (mm)**: the largest distance after the fault start between the real carriage and the
   reference's (*before*: the same over the 1.5 s before, the two runs' agreement); where a
   process was restarted, that reference restarts it when the real one was back (its loop began,
-  or its first setpoint came), not at the command, and for a kernel fault the channel model
+  or its first setpoint came), not at the command, where a master or the router was paused, it
+  resumes it when the real slave applied a setpoint again (a session paused past its lease is
+  re-established first), and for a kernel fault the channel model
   cannot follow (iptables loss, which can drop a Zenoh UDP session for seconds) it runs
   unimpaired but for the setpoint blackouts the real slave saw (no new setpoint applied for
   :data:`BLACKOUT_S`) as outages; **fault effect (mm)**: how far the fault
   moved the reference from the unfaulted reference (what a moving target lets a fault show).
 * **recover (s)**: from the fault's **end** (the restart command, the link back up, the last
-  burst off) until the carriage is within :data:`BAND_MM` of the reference for the rest of the
-  run (``nan``: not by the end). The reference's node or link is back at that end, so a real
-  process's start-up, a session's reconnection and the catching up count.
+  burst off) until the carriage is within :data:`BAND_MM` (plus the lag allowance) of the
+  reference for the rest of the run (``nan``: not by the end). The reference's node or link is
+  back at that end, so a real process's start-up, a session's reconnection and the catching up
+  count; **start-up (s)**: restart command to the restarted process being back, which the bound
+  on *recover* does not count (a Python process's start is the machine's speed, not the
+  slave's behaviour).
+* **loop lag (s)**: the longest the slave's loop fell behind its plant clock (a CPU stall, then
+  the pacer's back-to-back catching up, in which every tick sees the newest setpoint), outside
+  the slave's own fault; **lag allowance (mm)**: the target's top speed times that lag, what
+  such a stall can put between the carriage and the reference (which has no CPU to lose). It
+  widens the *vs ref* bound and the recovery band; a few micrometres on an idle machine, 0.04 mm
+  at the 109 ms stalls CI once had.
 * **non-finite**: values seen, by source: on the wire from the system's own nodes, injected by
   the test, and motor commands the plant refused (from the slaves' summaries; unknown if one is
   missing).
@@ -136,11 +147,12 @@ def _stale(states: list[dict]) -> int:
     return n
 
 
-def _recover(tau: np.ndarray, dist_mm: np.ndarray, te: float) -> float:
+def _recover(tau: np.ndarray, dist_mm: np.ndarray, te: float, band_mm: float = BAND_MM
+             ) -> float:
     after = tau >= te
     if not after.any() or tau[after].max() < te + 1.0:
         return math.nan  # too little seen after the fault to say
-    bad = after & ~(dist_mm < BAND_MM)  # NaN (no reference) counts as out of band
+    bad = after & ~(dist_mm < band_mm)  # NaN (no reference) counts as out of band
     if not bad.any():
         return 0.0
     last = tau[bad].max()
@@ -193,17 +205,30 @@ def figures(run, case: str, expect: Expect, *, slaves: list, t_stop: float, aliv
     dist = np.abs(x - ref.at(tau)) * 1e3
     # vs ref and the limits: against the one whose restarted node is back when the real one was
     back = _down_until_back(sched.down, began, obs, masters, origin)
+    tf_s, te_s = tf - origin, te - origin
+    gaps = _blackouts(states, tau, tf_s)
     if run.align_blackouts:  # a kernel fault the model cannot follow: what really got through
-        gaps = {"master_to_slave": _blackouts(states, tau, tf - origin)}
-        aligned = reference(sc, replace(faulted, down=back, model={},
-                                        outages=_merge(faulted.outages, gaps)), until)
-    elif back != sched.down:
-        aligned = reference(sc, replace(faulted, down=back), until)
+        aligned = reference(sc, replace(faulted, down=back, model={}, outages=_merge(
+            faulted.outages, {"master_to_slave": gaps})), until)
     else:
-        aligned = ref
+        # a paused master or router: its setpoints flowed again when the slave applied one
+        held = replace(faulted, down=back, stalls=_ended_when_applied(faulted.stalls, "master",
+                                                                     gaps),
+                       outages=_ended_when_applied(faulted.outages, "master_to_slave", gaps))
+        aligned = reference(sc, held, until) if held != faulted else ref
     dist_al = np.abs(x - aligned.at(tau)) * 1e3
     target = sc.source(sc.seed).axial_at(tau)
-    tf_s, te_s = tf - origin, te - origin
+    # what the reference cannot model: the slave's loop falling behind its plant clock (CPU
+    # stalls; the pacer then runs the missed ticks back to back, each seeing the newest
+    # setpoint), worth at most the target's speed times that lag; not counted while the slave
+    # itself is the fault (its stall is the fault's effect)
+    own = [(a, b + 2.0) for w in (sched.down, sched.stalls) for a, b in w.get("slave", [])]
+    lag = _lag(states, tau, origin)
+    mine = (tau >= first) & ~np.array([any(a <= t < b for a, b in own) for t in tau], dtype=bool)
+    lag_s = float(lag[mine].max()) if mine.any() else 0.0
+    allowance = _target_speed_mm_s(sc, until) * lag_s
+    startup = max([b1 - b0 for role in back for (_, b0), (_, b1) in
+                   zip(sched.down[role], back[role], strict=True)], default=0.0)
     before, after = (tau >= tf_s - 1.5) & (tau < tf_s), tau >= tf_s
     # what the slaves did: their own event logs; a killed one's through the observer
     ids = {s.get("id") for s in known}
@@ -235,7 +260,10 @@ def figures(run, case: str, expect: Expect, *, slaves: list, t_stop: float, aliv
         "vs ref before (mm)": _nanmax(dist_al[before]),
         "vs ref (mm)": _nanmax(dist_al[after]),
         "fault effect (mm)": _nanmax(np.abs(ref.x[k0:] - clean.x[k0:]) * 1e3),
-        "recover (s)": _recover(tau, dist, te_s),
+        "recover (s)": _recover(tau, dist, te_s, BAND_MM + allowance),
+        "start-up (s)": startup,
+        "loop lag (s)": lag_s,
+        "lag allowance (mm)": allowance,
         "nonfinite system": sum(1 for d in wire if d["id"] in system),
         "nonfinite injected": sum(1 for d in wire if d["id"] not in system),
         "nonfinite actuator": actuator,
@@ -272,6 +300,35 @@ def _down_until_back(down: dict[str, list], began: dict[str, float], obs: dict,
             back = next((t for t in starts.get(role, []) if t >= b), b)
             out[role].append((a, max(b, back)))
     return out
+
+
+def _ended_when_applied(windows: dict[str, list], key: str, blackouts: list
+                        ) -> dict[str, list]:
+    """``windows`` with those of ``key`` (windows that kept setpoints from the slave: a paused
+    master, a paused or dead router) each ended where the real slave applied a setpoint again,
+    if that was later: at the end of the setpoint blackout covering the commanded end (a
+    session re-established after a pause longer than its lease, a process catching up)."""
+    if key not in windows:
+        return windows
+    out = []
+    for a, b in windows[key]:
+        b1 = max((t1 for t0, t1 in blackouts if t0 <= b < t1), default=b)
+        out.append((a, max(b, b1)))
+    return {**windows, key: out}
+
+
+def _lag(states: list[dict], tau: np.ndarray, origin: float) -> np.ndarray:
+    """Each sample's loop lag (s): how long after its plant time the slave sent it, above the
+    least such delay of that slave (0 while the loop keeps its deadlines; after a stall of the
+    loop the stall's length, falling as the pacer catches up)."""
+    return np.array([s["t"] for s in states]) - origin - tau
+
+
+def _target_speed_mm_s(sc, until_s: float) -> float:
+    """The moving target's largest speed (mm/s) over the run."""
+    t = np.arange(0.0, until_s, 0.001)
+    x = sc.source(sc.seed).axial_at(t)
+    return float(np.max(np.abs(np.diff(x))) / 0.001 * 1e3) if len(t) > 1 else 0.0
 
 
 def _blackouts(states: list[dict], tau: np.ndarray, tf_s: float,
@@ -319,9 +376,11 @@ CRITERIA = {
     "gains within bounds": lambda r, ex: r["gains out of bounds"] == 0,
     "detected in time": lambda r, ex: ex.detect is None or r["detect (s)"] <= ex.detect_within_s,
     "recovered in time": lambda r, ex: (ex.recover_within_s is None
-                                        or r["recover (s)"] <= ex.recover_within_s),
+                                        or r["recover (s)"] - r.get("start-up (s)", 0.0)
+                                        <= ex.recover_within_s),
     "close to the reference": lambda r, ex: (ex.excursion_mm is None
-                                             or r["vs ref (mm)"] <= ex.excursion_mm),
+                                             or r["vs ref (mm)"] - r.get("lag allowance (mm)", 0.0)
+                                             <= ex.excursion_mm),
     "safety reaction": lambda r, ex: (all(m in r["slave did"] for m in ex.modes)
                                       and not any(m in r["slave did"] for m in ex.never)
                                       and all(any(e in n for n in r["all events"])

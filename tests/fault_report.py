@@ -21,7 +21,8 @@ BROKEN: list[dict] = []
 SOAK_FIGURES = Path(__file__).resolve().parents[1] / "docs" / "soak.json"
 
 COLS = ["case", "place", "slave did", "detect (s)", "vs ref before (mm)", "vs ref (mm)",
-        "fault effect (mm)", "recover (s)", "non-finite", "outside limits", "stale applied",
+        "fault effect (mm)", "recover (s)", "start-up (s)", "loop lag (s)",
+        "lag allowance (mm)", "non-finite", "outside limits", "stale applied",
         "gains out of bounds", "deadline misses (%)", "miss bursts (longest)",
         "states lost (%)", "passed"]
 
@@ -128,11 +129,23 @@ def write_report(path: Path, rows: list[dict], broken: list[dict],
         "- *vs ref*: largest distance between the real and the reference carriage after the "
         "fault start; *vs ref before*: the same over the 1.5 s before (how closely the two "
         "runs agree); *fault effect*: how far the fault moved the reference from the "
-        "unfaulted reference (what the fault does to an ideal slave).",
+        "unfaulted reference (what the fault does to an ideal slave). For *vs ref* a "
+        "restarted process is back in the reference when the real one was (its loop began, its "
+        "first setpoint came), and a paused master or router when the real slave applied a "
+        "setpoint again (a session longer paused than its lease is re-established first).",
         f"- *recover*: from the **end** of the fault (restart command, link back up, last "
-        f"burst off) until the carriage stays within {BAND_MM} mm of the reference for the rest "
-        "of the run; the reference's node or link is back at that end, so process start-up, "
-        "reconnection and catching up count.",
+        f"burst off) until the carriage stays within {BAND_MM} mm (plus the lag allowance) of "
+        "the reference for the rest of the run; the reference's node or link is back at that "
+        "end, so process start-up, reconnection and catching up count. *start-up*: from the "
+        "restart command until the restarted process was back; the bound on *recover* applies "
+        "to the time after it (how fast a Python process starts is the machine's, not the "
+        "slave's).",
+        "- *loop lag*: the longest the slave's loop fell behind its plant clock (a CPU stall; "
+        "the pacer then runs the missed ticks back to back, each seeing the newest setpoint), "
+        "outside the slave's own fault; *lag allowance*: the target's top speed times that lag, "
+        "what such a stall can move the carriage from the reference, which has no CPU. It is "
+        "added to the bounds on *vs ref* and to the recovery band; on an idle machine it is "
+        "a few micrometres.",
         "- *non-finite*: values seen, by source: from the system's nodes on the wire / injected "
         "by the test / motor commands the plant refused (`?`: a slave's summary is missing).",
         f"- *outside limits*: samples outside the target's and the reference's envelope +- "
@@ -150,7 +163,8 @@ def write_report(path: Path, rows: list[dict], broken: list[dict],
         "",
         "## Recovery, from the end of each fault",
         "",
-        *_table(rows, ["case", "place", "recover (s)", "fault effect (mm)", "vs ref (mm)"]),
+        *_table(rows, ["case", "place", "recover (s)", "start-up (s)", "fault effect (mm)",
+                       "vs ref (mm)", "lag allowance (mm)"]),
         "",
         "## The checks catch a broken slave",
         "",

@@ -261,7 +261,28 @@ class FaultRun:
         else:
             self._window(self.schedule.down, role, False)
             self.procs[role] = self._start(role, f"{role}{n}")
-        self.end()
+        t = self.end()
+        self.wait_back(role, t)
+
+    def wait_back(self, role: str, since_s: float, timeout: float = 60.0) -> float:
+        """Until the observer sees ``role`` back after source time ``since_s`` (a restarted
+        master's setpoints, slave's or tuner's liveliness token, a router's forwarded States),
+        so that a case's settling time starts once it is: a process start takes 2 s on an idle
+        machine and 5 s under CI's CPU steal. Returns the source time it was seen."""
+        from fault_figures import read_monitor
+
+        kind, ok = {"master": ("p", lambda d: True),
+                    "router": ("s", lambda d: True),
+                    "slave": ("l", lambda d: d["role"] == "slave" and d["alive"]),
+                    "tuner": ("l", lambda d: d["role"] == "tuner" and d["alive"])}[role]
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            seen = [d["r"] for d in read_monitor(self.workdir / "monitor.jsonl")[kind]
+                    if d["r"] - self.origin >= since_s and ok(d)]
+            if seen:
+                return min(seen) - self.origin
+            time.sleep(0.2)
+        raise AssertionError(f"{role} not back {timeout:.0f} s after its restart")
 
     def pause(self, role: str, seconds: float) -> None:
         """SIGSTOP ``role`` for ``seconds``, then SIGCONT (it catches up; a paused router is an

@@ -121,3 +121,40 @@ def test_an_unbounded_recovery_is_reported_but_not_required():
     row = {"recover (s)": math.nan}
     assert passes(row, "recovered in time", Expect(recover_within_s=None))
     assert not passes(row, "recovered in time", Expect(recover_within_s=8.0))
+
+
+def test_a_paused_master_or_router_is_back_when_the_slave_applied_a_setpoint_again():
+    from fault_figures import _ended_when_applied
+
+    windows = {"master_to_slave": [(0.0, 2.0), (16.0, 18.0)], "tuner_to_slave": [(16.0, 18.0)]}
+    gaps = [(15.99, 18.7)]  # the slave applied no new setpoint until 18.7 s
+    assert _ended_when_applied(windows, "master_to_slave", gaps) == {
+        "master_to_slave": [(0.0, 2.0), (16.0, 18.7)], "tuner_to_slave": [(16.0, 18.0)]}
+    # setpoints flowed again at the commanded end: nothing moves; no such window: unchanged
+    assert _ended_when_applied(windows, "master_to_slave", [(15.99, 18.0)]) == windows
+    assert _ended_when_applied(windows, "master", gaps) is windows
+
+
+def test_the_loop_lag_is_how_far_the_slave_fell_behind_its_plant_clock():
+    from fault_figures import _lag, _scenario, _target_speed_mm_s
+
+    st = np.arange(0.0, 2.0, 0.005)                      # a State every 5 ms of plant time
+    stall = np.where((st >= 1.0) & (st < 1.1), 1.1 - st, 0.0)  # 100 ms off the CPU at 1 s
+    t = 50.0 + st + stall                                # send times: monotonic, origin 50
+    states = [{"t": float(a), "st": float(b)} for a, b in zip(t, st, strict=True)]
+    lag = _lag(states, st, 50.0)
+    assert abs(lag.max() - 0.1) < 1e-9 and lag[st < 1.0].max() < 1e-9
+    # the suite's target, 0.5 +- 0.3 mm at 0.2 Hz: 2 pi 0.2 0.3 = 0.377 mm/s at the most
+    assert abs(_target_speed_mm_s(_scenario(), 10.0) - 2 * math.pi * 0.2 * 0.3) < 1e-3
+
+
+def test_the_lag_allowance_and_the_start_up_widen_their_bounds_and_no_more():
+    ex = Expect(recover_within_s=4.0, excursion_mm=0.05)
+    row = {"vs ref (mm)": 0.08, "lag allowance (mm)": 0.04, "recover (s)": 6.0,
+           "start-up (s)": 2.5}
+    assert passes(row, "close to the reference", ex) and passes(row, "recovered in time", ex)
+    assert not passes({**row, "lag allowance (mm)": 0.02}, "close to the reference", ex)
+    assert not passes({**row, "start-up (s)": 1.5}, "recovered in time", ex)
+    # an excursion a fault causes (0.3-0.8 mm) is far outside what a 10 ms stall excuses
+    assert not passes({"vs ref (mm)": 0.3, "lag allowance (mm)": 0.0038},
+                      "close to the reference", ex)

@@ -149,8 +149,12 @@ def test_packet_loss_on_tcp_and_udp_links_against_the_channel_model(tmp_path: Pa
     # (1.28 vs 1.03 ms seen once under CPU steal, 12 % apart otherwise)
     assert abs(udp_model.p99_ms - udp.p99_ms) <= max(0.2 * udp.p99_ms, 0.5), (udp_model, udp)
     # TCP: (almost) nothing is lost; the loss became retransmission delay and head-of-line
-    # blocking, two orders of magnitude above the UDP link's tail.
-    assert tcp.message_loss < 0.02 and tcp.p99_ms > 20 * udp.p99_ms, (tcp, udp)
+    # blocking: a tail on the scale of the kernel's retransmission timeout (>= 200 ms), far above
+    # the UDP link's. On an idle machine that is two orders of magnitude (215 vs ~1 ms); CI under
+    # load saw 206 vs 31 ms (the UDP tail grows with the machine's stalls, the RTO does not
+    # shrink), so the check is the RTO's scale and a factor 5.
+    assert tcp.message_loss < 0.02, tcp
+    assert tcp.p99_ms > max(100.0, 5 * udp.p99_ms), (tcp, udp)
     assert abs(plain_on_tcp.message_loss - tcp.message_loss) > 0.02  # the plain model is wrong for TCP
     # The link = "tcp" model: its default (an idle machine's calibration) is in the right range,
     # and with the retransmission timeout of this machine it reproduces the run.

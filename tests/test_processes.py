@@ -85,7 +85,9 @@ def test_injected_delay_and_jitter_are_measured(cluster):
     assert master.wait(60) == 0
     slave.stop()
     s = slave.result()
-    assert abs(s["latency_ms_p50"] - 100.0) <= 2.0
+    # the median is the injected delay plus the transport's own: sub-ms on an idle machine,
+    # 3.7 ms once seen under CPU steal, so the band is asymmetric (never below the injected)
+    assert 98.0 <= s["latency_ms_p50"] <= 106.0, s["latency_ms_p50"]
     # Uniform +-10 ms jitter: interquartile range 10 ms, std 10/sqrt(3) = 5.8 ms (plus sub-ms
     # transport and tick release). The IQR is robust to scheduling outliers on a busy machine.
     assert 8.5 <= s["latency_ms_p75"] - s["latency_ms_p25"] <= 11.5
@@ -138,6 +140,7 @@ def test_lockstep_and_processes_agree(cluster):
     real = master.result()
     slave.stop()
     tuner.stop()
+    assert "final_error_mm" in real, real  # the master's probe received no State
     sc = load_scenario(CONSTANT, overrides=["network.master_to_slave.delay_s=0.1"])
     assert sc.network.state_hz == 100.0
     lock = run_lockstep(sc).summary()
