@@ -26,7 +26,8 @@ case's row. Every figure comes from something observed, never from an assumption
   slave's behaviour).
 * **loop lag (s)**: the longest the slave's loop fell behind its plant clock (a CPU stall, then
   the pacer's back-to-back catching up, in which every tick sees the newest setpoint), outside
-  the slave's own fault; **lag allowance (mm)**: the target's top speed times that lag, what
+  the fault and the second after it (two after a fault of the slave itself), so it measures
+  the machine's stalls and a loop that blocked during the fault earns nothing; **lag allowance (mm)**: the target's top speed times that lag, what
   such a stall can put between the carriage and the reference (which has no CPU to lose). It
   widens the *vs ref* bound and the recovery band; a few micrometres on an idle machine, 0.04 mm
   at the 109 ms stalls CI once had.
@@ -220,12 +221,12 @@ def figures(run, case: str, expect: Expect, *, slaves: list, t_stop: float, aliv
     target = sc.source(sc.seed).axial_at(tau)
     # what the reference cannot model: the slave's loop falling behind its plant clock (CPU
     # stalls; the pacer then runs the missed ticks back to back, each seeing the newest
-    # setpoint), worth at most the target's speed times that lag; not counted while the slave
-    # itself is the fault (its stall is the fault's effect)
-    own = [(a, b + 2.0) for w in (sched.down, sched.stalls) for a, b in w.get("slave", [])]
-    lag = _lag(states, tau, origin)
-    mine = (tau >= first) & ~np.array([any(a <= t < b for a, b in own) for t in tau], dtype=bool)
-    lag_s = float(lag[mine].max()) if mine.any() else 0.0
+    # setpoint), worth at most the target's speed times that lag. Measured outside the fault
+    # (and 1 s after; 2 s after a fault of the slave itself), so it is the machine's stalls:
+    # a slave whose loop blocked during the fault earns no allowance for it
+    quiet = [(tf_s, te_s + 1.0)] + [(a, b + 2.0) for w in (sched.down, sched.stalls)
+                                    for a, b in w.get("slave", [])]
+    lag_s = _loop_lag(_lag(states, tau, origin), tau, first, quiet)
     allowance = _target_speed_mm_s(sc, until) * lag_s
     startup = max([b1 - b0 for role in back for (_, b0), (_, b1) in
                    zip(sched.down[role], back[role], strict=True)], default=0.0)
@@ -322,6 +323,14 @@ def _lag(states: list[dict], tau: np.ndarray, origin: float) -> np.ndarray:
     least such delay of that slave (0 while the loop keeps its deadlines; after a stall of the
     loop the stall's length, falling as the pacer catches up)."""
     return np.array([s["t"] for s in states]) - origin - tau
+
+
+def _loop_lag(lag: np.ndarray, tau: np.ndarray, since: float, excluded: list) -> float:
+    """The longest loop lag (s) from plant time ``since`` on, outside the ``excluded`` windows
+    (0 where no sample is left)."""
+    keep = (tau >= since) & ~np.array([any(a <= t < b for a, b in excluded) for t in tau],
+                                      dtype=bool)
+    return float(lag[keep].max()) if keep.any() else 0.0
 
 
 def _target_speed_mm_s(sc, until_s: float) -> float:

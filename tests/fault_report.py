@@ -142,7 +142,9 @@ def write_report(path: Path, rows: list[dict], broken: list[dict],
         "slave's).",
         "- *loop lag*: the longest the slave's loop fell behind its plant clock (a CPU stall; "
         "the pacer then runs the missed ticks back to back, each seeing the newest setpoint), "
-        "outside the slave's own fault; *lag allowance*: the target's top speed times that lag, "
+        "outside the fault and the second after it (two after a fault of the slave itself), so "
+        "it is the machine's stalls and a loop that blocked in the fault earns nothing; *lag "
+        "allowance*: the target's top speed times that lag, "
         "what such a stall can move the carriage from the reference, which has no CPU. It is "
         "added to the bounds on *vs ref* and to the recovery band; on an idle machine it is "
         "a few micrometres.",

@@ -144,6 +144,12 @@ def test_the_loop_lag_is_how_far_the_slave_fell_behind_its_plant_clock():
     states = [{"t": float(a), "st": float(b)} for a, b in zip(t, st, strict=True)]
     lag = _lag(states, st, 50.0)
     assert abs(lag.max() - 0.1) < 1e-9 and lag[st < 1.0].max() < 1e-9
+    # measured outside the fault: a loop that blocked during it earns no allowance
+    from fault_figures import _loop_lag
+
+    assert abs(_loop_lag(lag, st, 0.0, []) - 0.1) < 1e-9
+    assert _loop_lag(lag, st, 0.0, [(0.9, 1.5)]) < 1e-9
+    assert _loop_lag(lag, st, 1.5, []) < 1e-9  # nor does one before `since` (the first setpoint)
     # the suite's target, 0.5 +- 0.3 mm at 0.2 Hz: 2 pi 0.2 0.3 = 0.377 mm/s at the most
     assert abs(_target_speed_mm_s(_scenario(), 10.0) - 2 * math.pi * 0.2 * 0.3) < 1e-3
 
