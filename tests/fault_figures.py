@@ -27,10 +27,10 @@ case's row. Every figure comes from something observed, never from an assumption
 * **loop lag (s)**: the longest the slave's loop fell behind its plant clock (a CPU stall, then
   the pacer's back-to-back catching up, in which every tick sees the newest setpoint), outside
   the fault and the second after it (two after a fault of the slave itself), so it measures
-  the machine's stalls and a loop that blocked during the fault earns nothing; **lag allowance (mm)**: the target's top speed times that lag, what
-  such a stall can put between the carriage and the reference (which has no CPU to lose). It
-  widens the *vs ref* bound and the recovery band; a few micrometres on an idle machine, 0.04 mm
-  at the 109 ms stalls CI once had.
+  the machine's stalls and a loop that blocked during the fault earns nothing; **lag allowance
+  (mm)**: the target's top speed times that lag, what such a stall can put between the carriage
+  and the reference (which has no CPU to lose). It widens the *vs ref* bound and the recovery
+  band; a few micrometres on an idle machine, 0.04 mm for the 109 ms stalls CI once had.
 * **non-finite**: values seen, by source: on the wire from the system's own nodes, injected by
   the test, and motor commands the plant refused (from the slaves' summaries; unknown if one is
   missing).

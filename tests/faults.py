@@ -267,8 +267,9 @@ class FaultRun:
     def wait_back(self, role: str, since_s: float, timeout: float = 60.0) -> float:
         """Until the observer sees ``role`` back after source time ``since_s`` (a restarted
         master's setpoints, slave's or tuner's liveliness token, a router's forwarded States),
-        so that a case's settling time starts once it is: a process start takes 2 s on an idle
-        machine and 5 s under CI's CPU steal. Returns the source time it was seen."""
+        so that a case's settling time starts once it is: a process start took 1.3-2.8 s on an
+        idle machine and 4.4-4.8 s under emulated CPU steal. Returns the source time it was
+        seen."""
         from fault_figures import read_monitor
 
         kind, ok = {"master": ("p", lambda d: True),
