@@ -208,7 +208,17 @@ def test_malformed_payloads_are_rejected_and_the_loop_keeps_its_rate(cluster):
 def test_every_process_exits_cleanly_on_signal(cluster, sig):
     procs = [cluster.start("slave", [PAPER]), cluster.start("tuner", [PAPER]),
              cluster.start("master", [PAPER])]
-    time.sleep(4)
+    # each declares its liveliness token after its signal handler (a signal before that is an
+    # interrupted start: one line and exit 128 + signal, by design); a fixed 4 s sleep was not
+    # enough for three starts under heavy CPU steal
+    with cluster.bus() as bus:
+        watch = bus.watch_liveliness(cluster.keys().liveliness("*", "*"))
+        deadline = time.monotonic() + 60
+        while {k.split("/")[2] for k in watch.alive} < {"slave", "tuner", "master"}:
+            assert time.monotonic() < deadline, watch.alive
+            watch.drain()
+            time.sleep(0.05)
+    time.sleep(1)
     for p in procs:
         assert p.stop(sig) == 0
         assert p.result()["signal"] == sig
