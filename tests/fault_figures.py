@@ -328,8 +328,9 @@ def _lag(states: list[dict], tau: np.ndarray, origin: float) -> np.ndarray:
 def _loop_lag(lag: np.ndarray, tau: np.ndarray, since: float, excluded: list) -> float:
     """The longest loop lag (s) from plant time ``since`` on, outside the ``excluded`` windows
     (0 where no sample is left)."""
-    keep = (tau >= since) & ~np.array([any(a <= t < b for a, b in excluded) for t in tau],
-                                      dtype=bool)
+    keep = tau >= since
+    for a, b in excluded:
+        keep &= ~((tau >= a) & (tau < b))
     return float(lag[keep].max()) if keep.any() else 0.0
 
 

@@ -144,10 +144,9 @@ def write_report(path: Path, rows: list[dict], broken: list[dict],
         "the pacer then runs the missed ticks back to back, each seeing the newest setpoint), "
         "outside the fault and the second after it (two after a fault of the slave itself), so "
         "it is the machine's stalls and a loop that blocked in the fault earns nothing; *lag "
-        "allowance*: the target's top speed times that lag, "
-        "what such a stall can move the carriage from the reference, which has no CPU. It is "
-        "added to the bounds on *vs ref* and to the recovery band; on an idle machine it is "
-        "a few micrometres.",
+        "allowance*: the target's top speed times that lag, what such a stall can move the "
+        "carriage from the reference, which has no CPU. It is added to the bounds on *vs ref* "
+        "and to the recovery band; on an idle machine it is a few micrometres.",
         "- *non-finite*: values seen, by source: from the system's nodes on the wire / injected "
         "by the test / motor commands the plant refused (`?`: a slave's summary is missing).",
         f"- *outside limits*: samples outside the target's and the reference's envelope +- "
