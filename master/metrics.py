@@ -221,20 +221,28 @@ class Probe:
                 windows: list[tuple[float, float]] | None = None, tip: bool = False,
                 ) -> RunMetrics:
         """:func:`run_metrics` of the samples up to ``duration`` over ``windows`` (default: the
-        source's), keeping only the windows that ended by the last sample (a run cut short
-        reports what it completed). ``tip=True`` measures the catheter tip instead."""
+        source's), keeping only the windows the samples covered: those that ended by the last
+        sample, counting the samples after ``duration`` too (a run cut short reports what it
+        completed; a window that ends at ``duration`` is kept when States kept coming after it,
+        even if the ones right at its end were lost or late, and is measured from its last
+        sample). ``tip=True`` measures the catheter tip instead."""
         self.collect()
         t, x, tips = self.samples()
         y = tips if tip else x
         if y is None:
             raise ValueError("no tip position in the states: the plant has no tip")
         keep = t > 0.0
-        if duration is not None:
-            keep &= t <= duration + 1e-9
         t, y = t[keep], y[keep]
         if not len(t):
             raise ValueError("no state samples in the run: nothing to measure")
-        wins = source.windows() if windows is None else list(windows)
         step = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-        wins = [w for w in wins if w[1] <= t[-1] + 1.5 * step + 1e-9]
+        last = t[-1]
+        if duration is not None:
+            last = min(last, duration)
+            keep = t <= duration + 1e-9
+            t, y = t[keep], y[keep]
+            if not len(t):
+                raise ValueError("no state samples in the run: nothing to measure")
+        wins = source.windows() if windows is None else list(windows)
+        wins = [w for w in wins if w[1] <= last + 1.5 * step + 1e-9]
         return run_metrics(t, source.axial_at(t), y, wins)

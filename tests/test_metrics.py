@@ -55,3 +55,42 @@ def test_bad_inputs():
         run_metrics(np.arange(3), np.zeros(2), np.zeros(3), [(0, 1)])
     with pytest.raises(ValueError, match="no evaluation window"):
         run_metrics(np.arange(1, 4) * 1.0, np.zeros(3), np.zeros(3), [(10, 11)])
+
+
+def _probe_with_states(times, x=0.9e-4):
+    from master.metrics import Probe
+    from net import AxisGains, Keys, LocalBus, State
+
+    bus, keys = LocalBus(), Keys("t")
+    probe = Probe(bus, keys)
+    g = AxisGains(kp=1.0, ki=0.0, kd=0.0)
+    for k, t in enumerate(times, 1):
+        bus.publish(keys.state, State(
+            x=x, xdot=0.0, theta=0.0, thetadot=0.0, ex=0.0, etheta=0.0, ux=0.0, utheta=0.0,
+            gains_axial=g, gains_rotation=g, sp_seq=k, stale_drops=0, rejects=0, sim_t=t, seq=k,
+            sender="s", t=float(t)).encode())
+    return probe
+
+
+def test_a_state_gap_at_the_run_s_end_keeps_the_window_the_run_covered():
+    """States at 100 Hz with the two around the duration (5.0 s) lost or late, as a stalled
+    host delivers them; the run went on to 5.3 s, so the window (0, 5) was covered and is
+    measured from its last sample (4.98 s), not dropped (CI: 'no evaluation window')."""
+    from master.setpoints import make_source
+
+    times = [k / 100 for k in range(1, 531) if k not in (499, 500)]
+    probe = _probe_with_states(times)
+    src = make_source({"kind": "constant", "value_mm": 0.1, "duration_s": 5.0})
+    s = probe.metrics(src, duration=5.0).summary()
+    assert s["n_setpoints"] == 1
+    assert s["final_error_mm"]["mean"] == pytest.approx(0.01)
+
+
+def test_a_run_cut_short_measures_only_the_windows_it_completed():
+    from master.setpoints import make_source
+
+    src = make_source({"kind": "step", "levels_mm": [0.1, 0.2], "hold_s": 1.0})
+    probe = _probe_with_states([k / 100 for k in range(1, 151)])  # ends at 1.5 s
+    assert probe.metrics(src, duration=2.0).summary()["n_setpoints"] == 1
+    with pytest.raises(ValueError, match="no evaluation window"):
+        _probe_with_states([k / 100 for k in range(1, 51)]).metrics(src, duration=2.0)

@@ -269,6 +269,7 @@ def test_the_pid_beside_the_master_runs_as_processes_and_agrees_with_lockstep(cl
     sc = load_scenario(CONSTANT, overrides=[*(a for a in sets if a != "--set"),
                                             "network.master_to_slave.delay_s=0.02"])
     lock = run_lockstep(sc).summary()
+    assert "final_error_mm" in real, real.get("metrics_error")
     a, b = real["final_error_mm"]["mean"], lock["final_error_mm"]["mean"]
     print(f"PID beside the master: processes {a:.5f} mm, lockstep {b:.5f} mm")
     assert real["states_measured"] > 0.9 * 100 * sc.duration()
