@@ -40,7 +40,7 @@ from experiments.conditions import FAMILIES, FAMILY_OF
 #: The goal of issue 14: IQM <= ZN's and <= this many times the oracle's.
 ORACLE_FACTOR = 1.5
 #: The tuned (not learned) methods: one run per evaluation seed, training seed 0.
-FIXED = ("fixed", "zn", "fuzzy", "oracle")
+FIXED = ("fixed", "zn", "fuzzy", "oracle", "oracle-nominal")
 BOOTSTRAP_REPS = 2000
 
 
@@ -161,7 +161,8 @@ def table_md(rows: list[dict[str, Any]]) -> str:
     """The benchmark's markdown table (see the module docstring)."""
     by = _by(rows)
     methods = sorted({r["method"] for r in rows},
-                     key=lambda m: (["fixed", "fuzzy", "zn", "oracle"] + [m]).index(m))
+                     key=lambda m: (["fixed", "fuzzy", "zn", "oracle", "oracle-nominal"]
+                                    + [m]).index(m))
     lines = ["# Benchmark", "",
              "Scored final error (mm) per condition: IQM [95 % stratified-bootstrap CI] over "
              "runs (training seeds x evaluation seeds); `!` marks a condition where some run was "
@@ -322,7 +323,7 @@ def report_lines(folder: Path, rel: str) -> list[str]:
              "(max error < 2 mm).", "", "| method | family | verdict | conditions (IQM mm vs ZN, "
              "oracle) |", "|---|---|---|---|"]
     for m, fams in verdicts(rows).items():
-        if m in FIXED:
+        if m in FIXED and m != "oracle-nominal":  # the non-adaptive bar is judged too
             continue
         for fam, d in fams.items():
             cells = "; ".join(f"{ch['condition']} {_fmt(ch['iqm_mm'])} vs {_fmt(ch['zn_mm'])}, "
@@ -336,7 +337,7 @@ def report_lines(folder: Path, rel: str) -> list[str]:
               "|---|---|---|---|---|---|---|"]
     learned = sorted({r["method"] for r in rows} - set(FIXED))
     for m in learned:
-        for against in ("zn", "fuzzy", "oracle"):
+        for against in ("zn", "fuzzy", "oracle", "oracle-nominal"):
             pr = paired(rows, m, against)
             if pr:
                 lines.append(f"| {m} | {against} | {pr['pairs']} | {pr['geo_ratio']:.3f} | "

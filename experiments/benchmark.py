@@ -16,6 +16,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   scaled to the setpoint range (:func:`cathlab.tuners.fuzzy_for`);
 * ``oracle``: the best fixed PID per condition, by differential evolution on a held-out seed,
   from a population that holds ZN's gains;
+* ``oracle-nominal``: the nominal condition's oracle gains, held fixed on every condition: the
+  best non-adaptive PID tuned once, the bar an adaptive tuner must clear to show that it
+  adapts (where it matches each condition's own oracle, there was nothing to adapt to);
 * learned methods: one policy file per training seed (``drl``: ours; ``drl-paper``: the
   paper's agent), evaluated as deployed (the live tuner in the tuner node).
 
@@ -46,7 +49,9 @@ from experiments.store import CsvStore
 #: Unstable: the loop's error left 2 mm somewhere in the run.
 UNSTABLE_MM = 2.0
 ORACLE_SEED = 1000
-FIXED_METHODS = ("fixed", "zn", "fuzzy", "oracle")
+FIXED_METHODS = ("fixed", "zn", "fuzzy", "oracle", "oracle-nominal")
+#: method -> the (condition, tuned method) whose gains it runs with on every condition
+TUNED_ON = {"oracle-nominal": ("nominal", "oracle")}
 RESULT_FIELDS = ("condition", "family", "method", "train_seed", "eval_seed", "final_error_mm",
                  "max_error_mm", "unstable", "kp", "ki", "kd")
 TUNED_FIELDS = ("condition", "method", "key", "kp", "ki", "kd")
@@ -204,6 +209,7 @@ class Benchmark:
         store = CsvStore(self.out / "tuned.csv", TUNED_FIELDS, key=("condition", "method"))
         want = [(c, m) for c in self.suite.conditions for m in ("zn", "oracle")
                 if m in self.methods or (m == "zn" and "fuzzy" in self.methods)]
+        want += [cm for m, cm in TUNED_ON.items() if m in self.methods and cm not in want]
         todo = []
         for c, m in want:
             key = tuning_key(_scenario(data, bd, c, self._setpoints(c)), m)
@@ -229,7 +235,7 @@ class Benchmark:
                           warmup=self.suite.warmup)
             for es in self.suite.eval_seeds:
                 for m in self.methods:
-                    g = tuned.get((c, "zn" if m == "fuzzy" else m))
+                    g = tuned.get(TUNED_ON.get(m, (c, "zn" if m == "fuzzy" else m)))
                     out.append(Task(method=m, train_seed=0, eval_seed=es, gains=g, **common))
                 for m, files in self.policies.items():
                     for ts, path in files:

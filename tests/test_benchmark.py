@@ -137,7 +137,7 @@ def test_small_suite_end_to_end_is_resumable(tmp_path: Path):
     with (out / "results.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     methods = {r["method"] for r in rows}
-    assert methods == {"fixed", "zn", "fuzzy", "oracle", "drl"}
+    assert methods == {"fixed", "zn", "fuzzy", "oracle", "oracle-nominal", "drl"}
     assert {r["condition"] for r in rows} == {"nominal", "mass_x2", "loop_50"}
     assert all(math.isfinite(float(r["final_error_mm"])) for r in rows)
     with (out / "tuned.csv").open() as fh:  # a row's gains are the ones its method ran with
@@ -147,6 +147,9 @@ def test_small_suite_end_to_end_is_resumable(tmp_path: Path):
         if r["method"] in ("zn", "oracle"):
             got = tuple(float(r[k]) for k in ("kp", "ki", "kd"))
             assert got == pytest.approx(tuned[r["condition"], r["method"]], rel=1e-9), r
+        if r["method"] == "oracle-nominal":  # the nominal oracle's gains, on every condition
+            got = tuple(float(r[k]) for k in ("kp", "ki", "kd"))
+            assert got == pytest.approx(tuned["nominal", "oracle"], rel=1e-9), r
     for name in ("table.md", "profiles.png", "meta.json", "tuned.csv"):
         assert (out / name).stat().st_size > 0
     before = (out / "results.csv").read_text()

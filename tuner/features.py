@@ -280,8 +280,14 @@ def fast_converged(errors_mm: np.ndarray, *, epsilon_mm: float, fraction: float 
     return bool(tail.size > 0 and np.all(np.abs(tail) < epsilon_mm))
 
 
-#: Reward kinds: the paper's Eq. 8-9, and Eq. 8-9 plus a log-error term (``"log"``).
-REWARD_KINDS = ("paper", "log")
+#: Reward kinds: the paper's Eq. 8-9, Eq. 8-9 plus a log-error term (``"log"``), and the log of
+#: the window's final error alone (``"final"``).
+REWARD_KINDS = ("paper", "log", "final")
+#: The ``"final"`` reward's floor: a final error below this (mm; a tenth of a micrometre, a
+#: tenth of an encoder count) pays no more.
+FINAL_FLOOR_MM = 1e-4
+#: The ``"final"`` reward's clip (both signs).
+FINAL_CLIP = 5.0
 #: The log term's floors: a window's start error below STEP_FLOOR_MM (mm) counts as that much,
 #: and a relative RMS error below REL_FLOOR pays no more.
 STEP_FLOOR_MM = 0.01
@@ -303,6 +309,13 @@ class RewardParams:
     blows up and recovers within a window scores like a good one). The log term pays for each
     halving of the window's RMS error and charges for each doubling; relative to the step, so
     that a large setpoint step (random, not the agent's doing) does not read as a bad tuning.
+
+    ``kind="final"`` replaces Eq. 8-9 by ``2 log10(epsilon / max(|final error|,
+    FINAL_FLOOR_MM))`` clipped to [-5, 5]: strictly decreasing in the window's final error, the
+    quantity the benchmark scores (0 at ``epsilon``, +2 at a tenth of it). Measured on fixed
+    gain sets, Eq. 9's thresholds and the log term's relative RMS can rank two sets against
+    their final errors (on the friction plant, (3, 1.5, 0.8) earned more than (10, 1.5, 10) with
+    twice its final error); this kind cannot.
     """
 
     epsilon_mm: float = 0.005
@@ -336,11 +349,18 @@ class RewardParams:
             >>> r, k, fc = RewardParams().reward(np.full(10, 0.1))
             >>> round(r, 4), k, fc
             (-4.8647, -5.0, False)
+            >>> [round(RewardParams(kind="final").reward(np.array([1.0, e]))[0], 3)
+            ...  for e in (0.0, 0.0005, 0.005, 0.05, 1.0)]
+            [3.398, 2.0, 0.0, -2.0, -4.602]
         """
         e = float(abs(errors_mm[-1]))
         fc = fast_converged(errors_mm, epsilon_mm=self.epsilon_mm,
                             fraction=self.fast_conv_fraction)
         k = reward_kernel(e, epsilon_mm=self.epsilon_mm, fast_conv=fc)
+        if self.kind == "final":
+            r = (min(FINAL_CLIP, max(-FINAL_CLIP, 2.0 * math.log10(
+                self.epsilon_mm / max(e, FINAL_FLOOR_MM)))) if math.isfinite(e) else -FINAL_CLIP)
+            return r, k, fc
         r = k + self.gaussian(e)
         if self.kind == "log":
             a = np.asarray(errors_mm, dtype=np.float64)

@@ -180,7 +180,8 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    help="folder of the policy files adaptive-s<k>.pt (drl) and paper-s<k>.pt "
                    "(drl-paper) (when omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
-                   help="comma-separated subset of fixed,zn,fuzzy,oracle,drl,drl-paper (default: all)")
+                   help="comma-separated subset of fixed,zn,fuzzy,oracle,oracle-nominal,drl,"
+                   "drl-paper (default: all)")
     p.add_argument("--conditions", type=_csv, metavar="C[,C]",
                    help="a subset of the suite's conditions (default: the whole suite)")
 

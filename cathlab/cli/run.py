@@ -278,9 +278,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     tr = sub.add_parser("train", help="train a DRL tuner (the paper's agent or the adaptive one) "
                         "and save a policy file")
     scenario_args(tr, optional=True)
-    tr.add_argument("--agent", choices=("paper", "adaptive"),
-                    help="the agent (tuner/drl/config.py PRESETS): the paper's DQN (default) or "
-                         "the adaptive one")
+    tr.add_argument("--agent", choices=("paper", "adaptive", "adaptive-final"),
+                    help="the agent (tuner/drl/config.py PRESETS): the paper's DQN (default), "
+                         "the adaptive one, or the adaptive one rewarded by the log of each "
+                         "window's final error")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

@@ -19,7 +19,7 @@ Example:
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from tuner.actions import ACTION_SETS
@@ -235,3 +235,6 @@ PRESETS: dict[str, DrlConfig] = {
         replay_capacity=20_000, learning_starts=500, target_sync_every=500,
     ),
 }
+#: * ``adaptive-final``: ``adaptive`` with the ``"final"`` reward (the log of each window's final
+#:   error, the quantity the benchmark scores, in place of Eq. 8-9 and the log-RMS term).
+PRESETS["adaptive-final"] = replace(PRESETS["adaptive"], reward="final")
