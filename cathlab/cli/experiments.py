@@ -177,11 +177,12 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    help="run the cells on a Ray cluster ('local' starts one here)")
     p.add_argument("--scenario", help="base scenario, file or shipped name (default adaptive)")
     p.add_argument("--policies", type=Path, metavar="DIR",
-                   help="folder of the policy files adaptive-s<k>.pt (drl) and paper-s<k>.pt "
-                   "(drl-paper) (when omitted: policies/<scenario name>)")
+                   help="folder of the policy files adaptive-s<k>.pt (drl), "
+                   "adaptive-final-s<k>.pt (drl-final) and paper-s<k>.pt (drl-paper) (when "
+                   "omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
                    help="comma-separated subset of fixed,zn,fuzzy,oracle,oracle-nominal,drl,"
-                   "drl-paper (default: all)")
+                   "drl-final,drl-paper (default: all)")
     p.add_argument("--conditions", type=_csv, metavar="C[,C]",
                    help="a subset of the suite's conditions (default: the whole suite)")
 

@@ -1,0 +1,154 @@
+"""Two diagnostics of the adaptive DRL-PID on its TRAINING distribution (the adaptive scenario's
+``[train]`` draws, never an evaluation condition of the benchmark).
+
+``alignment``: does a reward rank gain sets as the benchmark's score does? For each draw, each
+gain set of a fixed panel is held for an episode (action ``keep``); per reward kind, the Spearman
+correlation across the panel of the mean reward per window with minus the mean final error
+(1: the same order). The panel spans the grid's corners, ZN's and the oracle's nominal gains.
+
+``early-ends``: where a trained policy's episodes end. A policy runs greedily on draws; per
+draw, its topology, the step it went unstable at (or the episode's end) and its final gains.
+Also, from the policy file's training curve, the fraction of episodes that ended unstable
+before step 20, in the first and the last 100 episodes.
+
+    python bench/drl_diagnostics.py alignment [--seeds 500-519] [--steps 40]
+    python bench/drl_diagnostics.py early-ends POLICY.pt [--seeds 600-611] [--steps 25]
+
+Figures quoted in the README (one run each): alignment over seeds 500-519, mean Spearman 0.960
+(Eq. 8-9), 0.962 (log), 0.977 (final); early-ends of policies/adaptive/adaptive-s0.pt on seeds
+600-611, 6 of 6 slave-side draws to the end, 2 of 6 loop draws.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+#: gain sets held for a whole episode: the oracle's and ZN's on nominal, grid corners, the base
+PANEL = ((9.4575, 1.0729, 9.1147), (10, 1.5, 10), (3, 1.5, 3), (0.8, 1.5, 0.8), (3, 1.5, 0.8),
+         (1.4095, 4.3644, 1.1380), (1.2, 1.0, 0.01), (0.8, 0.3, 3), (3, 0.3, 10), (10, 0.3, 3))
+SKIP = 10  # the zero-setpoint windows
+
+
+def _seeds(text: str) -> list[int]:
+    if "-" in text:
+        a, b = text.split("-", 1)
+        return list(range(int(a), int(b) + 1))
+    return [int(s) for s in text.split(",") if s]
+
+
+def _env(config, steps: int, base_gains=None):
+    from cathlab.scenario import load_scenario, resolve_scenario
+    from cathlab.training import from_scenario, make_env
+
+    cfg, kw = from_scenario(load_scenario(resolve_scenario("adaptive")), config)
+    return make_env(cfg, {**kw, "randomize": True}, steps=steps, base_gains=base_gains)
+
+
+def alignment(seeds: list[int], steps: int = 40, panel=PANEL) -> list[dict]:
+    """Per draw: Spearman correlation of each reward kind's mean reward with minus the mean
+    final error, across ``panel``."""
+    from scipy.stats import spearmanr
+
+    from slave import Gains
+    from tuner.drl.config import PRESETS
+    from tuner.features import REWARD_KINDS, RewardParams
+
+    kinds = {k: RewardParams(kind=k) for k in REWARD_KINDS}
+    out = []
+    for seed in seeds:
+        rewards = {k: [] for k in kinds}
+        errors = []
+        for g in panel:
+            env = _env(PRESETS["adaptive"], steps, Gains(*g))
+            env.reset(seed=seed)  # the same draw for every gain set
+            rs = {k: [] for k in kinds}
+            es = []
+            for i in range(steps):
+                _, _, term, _, info = env.step(0)
+                if i >= SKIP:
+                    for k, p in kinds.items():
+                        rs[k].append(env.unstable_reward if term else p.reward(info["errors_mm"])[0])
+                    es.append(env.error_limit_mm if term else info["final_error_mm"])
+                if term:
+                    break
+            for k in kinds:
+                rewards[k].append(float(np.mean(rs[k])) if rs[k] else env.unstable_reward)
+            errors.append(float(np.mean(es)) if es else env.error_limit_mm)
+        rho = {k: float(spearmanr(rewards[k], -np.asarray(errors)).statistic) for k in kinds}
+        out.append({"seed": seed, "topology": env.last_draw.topology, "rho": rho,
+                    "errors_mm": errors})
+        print(json.dumps({"seed": seed, "topology": out[-1]["topology"],
+                          "rho": {k: round(v, 3) for k, v in rho.items()}}), flush=True)
+    for k in kinds:
+        v = np.array([r["rho"][k] for r in out])
+        print(f"reward {k:6s}: Spearman mean {v.mean():.3f}, median {np.median(v):.3f}, "
+              f"min {v.min():.3f} over {v.size} draws")
+    return out
+
+
+def early_ends(policy: str, seeds: list[int], steps: int = 25) -> list[dict]:
+    """Greedy rollouts of ``policy`` on training draws, and its training curve's early ends."""
+    from tuner.drl.policy import load_policy
+    from tuner.drl.train import GreedyChooser
+
+    pol = load_policy(policy)
+    m = pol.metadata.get("metrics") or []
+    if m:
+        early = np.array([bool(r["terminated"]) and r["steps"] < 20 for r in m])
+        print(f"training: episodes ended unstable before step 20: first 100 "
+              f"{early[:100].mean():.2f}, last 100 {early[-100:].mean():.2f}")
+    env = _env(pol.config, steps)
+    chooser = GreedyChooser(pol)
+    out = []
+    for seed in seeds:
+        obs, info = env.reset(seed=seed)
+        chooser.begin(obs, info)
+        end = steps
+        for t in range(steps):
+            a = chooser.act(obs)
+            obs, _, term, _, info = env.step(a)
+            chooser.after(a, obs)
+            if term:
+                end = t
+                break
+        row = {"seed": seed, "topology": env.last_draw.topology, "ended_at": end,
+               "unstable": end < steps, "gains": [round(g, 4) for g in env.gains.as_tuple()]}
+        out.append(row)
+        print(json.dumps(row), flush=True)
+    for topo in sorted({r["topology"] for r in out}):
+        rs = [r for r in out if r["topology"] == topo]
+        print(f"topology {topo}: {sum(not r['unstable'] for r in rs)} of {len(rs)} draws to the end")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="bench/drl_diagnostics.py",
+                                 description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="what", required=True)
+    a = sub.add_parser("alignment", help="reward kinds vs the final error, on training draws")
+    a.add_argument("--seeds", default="500-519")
+    a.add_argument("--steps", type=int, default=40)
+    e = sub.add_parser("early-ends", help="where a policy's episodes end, on training draws")
+    e.add_argument("policy")
+    e.add_argument("--seeds", default="600-611")
+    e.add_argument("--steps", type=int, default=25)
+    args = ap.parse_args(argv)
+    if args.steps <= SKIP:
+        ap.error(f"--steps {args.steps}: expected more than the {SKIP} zero-setpoint windows")
+    if args.what == "alignment":
+        alignment(_seeds(args.seeds), args.steps)
+    else:
+        early_ends(args.policy, _seeds(args.seeds), args.steps)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
