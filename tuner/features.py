@@ -311,11 +311,13 @@ class RewardParams:
     that a large setpoint step (random, not the agent's doing) does not read as a bad tuning.
 
     ``kind="final"`` replaces Eq. 8-9 by ``2 log10(epsilon / max(|final error|,
-    FINAL_FLOOR_MM))`` clipped to [-5, 5]: strictly decreasing in the window's final error, the
-    quantity the benchmark scores (0 at ``epsilon``, +2 at a tenth of it). Measured on fixed
-    gain sets, Eq. 9's thresholds and the log term's relative RMS can rank two sets against
-    their final errors (on the friction plant, (3, 1.5, 0.8) earned more than (10, 1.5, 10) with
-    twice its final error); this kind cannot.
+    FINAL_FLOOR_MM))`` clipped to [-5, 5]: decreasing in the window's final error, the quantity
+    the benchmark scores (0 at ``epsilon``, +2 at a tenth of it), between the floor and the
+    clip. Measured on fixed gain sets, Eq. 9's thresholds and the log term's relative RMS can
+    rank two sets against their final errors (on the friction plant, (3, 1.5, 0.8) earned more
+    per window than (10, 1.5, 10) with twice its final error); this kind ranks single windows
+    as their final errors do (over an episode a mean of logs can still differ from the log of
+    a mean: bench/drl_diagnostics.py alignment).
     """
 
     epsilon_mm: float = 0.005
