@@ -55,19 +55,22 @@ def _env(config, steps: int, base_gains=None):
 def alignment(seeds: list[int], steps: int = 40, panel=PANEL) -> list[dict]:
     """Per draw: Spearman correlation of each reward kind's mean reward with minus the mean
     final error, across ``panel``."""
+    from dataclasses import replace
+
     from scipy.stats import spearmanr
 
     from slave import Gains
     from tuner.drl.config import PRESETS
-    from tuner.features import REWARD_KINDS, RewardParams
+    from tuner.features import REWARD_KINDS
 
-    kinds = {k: RewardParams(kind=k) for k in REWARD_KINDS}
     out = []
     for seed in seeds:
-        rewards = {k: [] for k in kinds}
+        rewards = {k: [] for k in REWARD_KINDS}
         errors = []
         for g in panel:
             env = _env(PRESETS["adaptive"], steps, Gains(*g))
+            # every kind with the env's own widths (epsilon, sigma, fast-convergence fraction)
+            kinds = {k: replace(env.reward_params, kind=k) for k in REWARD_KINDS}
             env.reset(seed=seed)  # the same draw for every gain set
             rs = {k: [] for k in kinds}
             es = []
