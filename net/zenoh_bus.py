@@ -70,8 +70,15 @@ class ZenohConfig:
     10 s). ``express`` sends each put without batching (lower latency). ``congestion_control`` is
     ``"drop"`` (default: a control loop must never block on a congested link, a late setpoint is
     worthless) or ``"block"`` (the publisher waits instead; nothing is lost to congestion, e.g.
-    for recordings and tests). ``security`` (a :class:`net.security.SecurityConfig`, default
-    none) adds TLS files, user/password and access-control rules.
+    for recordings and tests). ``tx_queue_batches`` (1..16, default 16; Zenoh's own default is
+    2) is the depth of each link's transmit queue for data messages: a put that finds it full
+    waits 1 ms (Zenoh's ``wait_before_drop``), then is dropped under ``"drop"``. Zenoh drops the
+    *new* message, so a shallow queue buys no freshness; it only loses a host's stall. Measured
+    in the 2-minute soak under emulated CPU steal (2 of every 14 ms on both cores), States
+    received on an unimpaired link: 93.3, 93.5 and 97.4 % with 2 batches, 99.95, 99.98 and
+    100 % with 16 (``tests/test_soak.py`` judges >= 99.9 %).
+    ``security`` (a :class:`net.security.SecurityConfig`, default none) adds TLS files,
+    user/password and access-control rules.
 
     Example:
         >>> cfg = ZenohConfig(mode="peer", listen=["tcp/127.0.0.1:7447"])
@@ -88,6 +95,7 @@ class ZenohConfig:
     connect_timeout_s: float = 10.0
     express: bool = True
     congestion_control: str = "drop"
+    tx_queue_batches: int = 16
     security: SecurityConfig | None = None
 
     def __post_init__(self) -> None:
@@ -99,6 +107,9 @@ class ZenohConfig:
             raise ValueError(
                 f"ZenohConfig.congestion_control = {self.congestion_control!r}: expected 'drop' or 'block'"
             )
+        q = self.tx_queue_batches
+        if isinstance(q, bool) or not isinstance(q, int) or not 1 <= q <= 16:
+            raise ValueError(f"ZenohConfig.tx_queue_batches = {q!r}: expected an integer in [1, 16]")
         if self.mode not in _MODES:
             raise ValueError(
                 f"ZenohConfig.mode = {self.mode!r}: expected one of " + ", ".join(repr(m) for m in _MODES)
@@ -150,6 +161,7 @@ class ZenohConfig:
         timeout_ms = round(self.connect_timeout_s * 1e3)
         config.insert_json5("connect/timeout_ms", json.dumps({"client": timeout_ms, "peer": timeout_ms}))
         config.insert_json5("connect/exit_on_failure", json.dumps({"client": False, "peer": False}))
+        config.insert_json5("transport/link/tx/queue/size/data", json.dumps(self.tx_queue_batches))
         if self.security is not None:
             self.security.apply(config, self.mode)
         return config

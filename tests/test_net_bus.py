@@ -242,6 +242,7 @@ def test_zenoh_config_to_zenoh() -> None:
     ]
     assert json.loads(z.get_json("scouting/multicast/enabled")) is False
     assert json.loads(z.get_json("transport/link/tx/lease")) == 2000
+    assert json.loads(z.get_json("transport/link/tx/queue/size/data")) == 16
     assert cfg.listen == ("tcp/127.0.0.1:7447",)  # lists are frozen into tuples
 
 
@@ -255,6 +256,9 @@ def test_zenoh_config_to_zenoh() -> None:
         ({"mode": "router"}, "a router must listen"),
         ({"congestion_control": "wait"}, "ZenohConfig.congestion_control = 'wait': expected"),
         ({"lease_s": 0.0}, "ZenohConfig.lease_s = 0.0: expected None or [0.1, 3600] s"),
+        ({"tx_queue_batches": 17}, "ZenohConfig.tx_queue_batches = 17: expected an integer in [1, 16]"),
+        ({"tx_queue_batches": 0}, "ZenohConfig.tx_queue_batches = 0: expected an integer in [1, 16]"),
+        ({"tx_queue_batches": True}, "ZenohConfig.tx_queue_batches = True: expected an integer"),
     ],
 )
 def test_zenoh_config_validation(kwargs: dict[str, object], message: str) -> None:
