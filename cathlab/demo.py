@@ -1,9 +1,10 @@
 """``cathlab demo``: router, slave, tuner and master as child processes over Zenoh on loopback.
 
 The launcher picks a free port and a unique key domain, starts ``cathlab router``, ``cathlab
-slave``, ``cathlab tuner`` and ``cathlab master`` as separate OS processes (``subprocess``:
-fork+exec, no Zenoh session is open in the launcher when it starts them), shows a live one-line
-status read from the bus, and when the master finishes (or on Ctrl-C / SIGTERM) stops the others
+slave`` and ``cathlab tuner`` as separate OS processes (``subprocess``: fork+exec, the child
+execs at once), waits until the slave and the tuner are up (:meth:`Demo.wait_up`), then starts
+``cathlab master``, whose ``--duration`` is the run. It shows a live one-line status read from
+the bus, and when the master finishes (or on Ctrl-C / SIGTERM) stops the others
 with SIGTERM (SIGKILL after a grace period), collects the JSON line each prints and reports the
 run's metrics. No child is ever left behind.
 """
@@ -26,6 +27,8 @@ from cathlab.realtime import StopFlag
 from net import Decoder, Keys, State, ZenohBus, ZenohConfig
 
 log = logging.getLogger("cathlab.demo")
+#: How long the launcher waits for the slave and the tuner to come up before the master starts.
+READY_TIMEOUT_S = 120.0
 
 
 def free_port() -> int:
@@ -75,6 +78,9 @@ class Demo:
     children: list[Child] = field(default_factory=list)
     #: Where the processes run (``None``: here, on loopback); see :class:`cathlab.hosts.Placement`.
     placement: Any = None
+    #: The arguments every node gets, and the ``--set`` ones (set by :meth:`start`).
+    _common: list[str] = field(default_factory=list, repr=False)
+    _sets: list[str] = field(default_factory=list, repr=False)
 
     @property
     def endpoint(self) -> str:
@@ -115,8 +121,41 @@ class Demo:
         tuner = ["--tuner", self.tuner] if self.tuner else []
         self._start("tuner", [self.scenario, *sets, "--connect", self._connect("tuner"), *common,
                               *tuner, *self.tuner_args])
-        self._start("master", [self.scenario, *sets, "--connect", self._connect("master"), *common,
-                               "--duration", str(self.duration)])
+        self._common, self._sets = common, sets
+
+    def start_master(self) -> None:
+        """Start the master (after :meth:`start`): its ``duration`` of setpoints begins now."""
+        self._start("master", [self.scenario, *self._sets, "--connect", self._connect("master"),
+                               *self._common, "--duration", str(self.duration)])
+
+    def wait_up(self, bus: ZenohBus, stop: StopFlag, timeout_s: float = READY_TIMEOUT_S) -> None:
+        """Until the slave and the tuner have declared their liveliness tokens (so their
+        transport and telemetry are open), one of them exits, a signal comes, or ``timeout_s``
+        passes (then the run goes on: the status line and the summaries show what is missing).
+
+        The master's run is timed from its own start, so starting it before a slow tuner is up
+        (a policy's torch import can take seconds on a loaded host) would leave the tuner part
+        or all of the run, and the viewer and recording without its figures.
+        """
+        keys = Keys(self.domain)
+        watches = {role: bus.watch_liveliness(keys.liveliness(role, "*"))
+                   for role in ("slave", "tuner")}
+        deadline = time.monotonic() + timeout_s
+        try:
+            while not stop and time.monotonic() < deadline:
+                for w in watches.values():
+                    w.drain()
+                if all(w.alive for w in watches.values()):
+                    return
+                if any(c.proc.poll() is not None for c in self.children):
+                    return  # a node died: the run loop reports it
+                time.sleep(0.05)
+            if not stop:
+                log.warning("demo: %s not up after %g s; starting the master anyway",
+                            " and ".join(r for r, w in watches.items() if not w.alive), timeout_s)
+        finally:
+            for w in watches.values():
+                w.close()
 
     def child(self, role: str) -> Child:
         return next(c for c in self.children if c.role == role)
@@ -170,6 +209,7 @@ def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner:
     demo.start()
     if placement is not None:
         try:
+            demo.start_master()  # the launcher is off their network: it cannot watch them come up
             _wait_for_master(demo, stop)
         finally:
             demo.stop()
@@ -179,6 +219,8 @@ def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner:
           f"{demo.endpoint})", flush=True)
     try:
         with ZenohBus(ZenohConfig(mode="client", connect=(demo.endpoint,))) as bus:
+            demo.wait_up(bus, stop)
+            demo.start_master()
             inbox = bus.subscribe(Keys(demo.domain).state)
             states = Decoder(State, log, log_first=0)  # the slave counts rejects; just skip them
             master = demo.child("master").proc

@@ -126,7 +126,8 @@ def test_demo_web_streams_the_live_run_to_chromium(tmp_path):
             assert {"slave/error", "gains/kp", "master/setpoint"} <= expected
             seen = page.wait_entities(expected, tmp_path)
             assert seen == expected, (f"missing {sorted(expected - seen)}, "
-                                      f"extra {sorted(seen - expected)}")
+                                      f"extra {sorted(seen - expected)}; the demo printed:\n"
+                                      + out.read_text()[-3000:])
             time.sleep(2.0)
             shot = page.screenshot(ARTEFACTS / "web_viewer_demo.png")
             assert not page.console.unexpected(), page.console.unexpected()

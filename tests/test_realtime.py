@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -119,6 +120,30 @@ def test_demo_runs_end_to_end_and_leaves_no_process_behind():
     left = [p for p in psutil.process_iter(["pid", "cmdline"])
             if domain in (p.info["cmdline"] or [])]
     assert not left, left
+
+
+@pytest.mark.slow
+def test_the_demo_starts_the_master_only_once_a_slow_tuner_is_up(tmp_path, monkeypatch):
+    """A tuner that takes 6 s to start (a policy's torch import on a loaded host is seconds)
+    still tunes through the whole 4 s run: the master's run begins when the tuner is up.
+    Before the launcher waited, this tuner came up after the master had finished (0 decisions)."""
+    from cathlab.demo import run_demo
+    from cathlab.scenario import resolve_scenario
+
+    site = tmp_path / "site"
+    site.mkdir()  # sitecustomize runs in every child interpreter; it slows down the tuner only
+    (site / "sitecustomize.py").write_text(
+        "import sys, time\nif sys.argv[1:2] == ['tuner']:\n    time.sleep(6.0)\n")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(
+        p for p in (str(site), os.environ.get("PYTHONPATH")) if p))
+    t0 = time.monotonic()
+    res = run_demo(str(resolve_scenario("paper")), overrides=[], net_args=[], tuner=None,
+                   duration=4.0, workdir=tmp_path / "demo", live=False)
+    tuner, master = res["tuner"], res["master"]
+    assert tuner is not None and master is not None, res
+    assert time.monotonic() - t0 > 6.0 + 4.0  # the slow start did happen, then the whole run
+    assert tuner["decisions"] >= 3, tuner  # one per 1 s tuning period of the 4 s run
+    assert "final_error_mm" in master, master
 
 
 def test_realtime_scheduling_is_requested_and_reported():
