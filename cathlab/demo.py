@@ -220,12 +220,13 @@ def run_demo(scenario: str, *, overrides: list[str], net_args: list[str], tuner:
     try:
         with ZenohBus(ZenohConfig(mode="client", connect=(demo.endpoint,))) as bus:
             demo.wait_up(bus, stop)
-            demo.start_master()
+            if not stop:  # a signal while they came up: there is no run to start
+                demo.start_master()
             inbox = bus.subscribe(Keys(demo.domain).state)
             states = Decoder(State, log, log_first=0)  # the slave counts rejects; just skip them
-            master = demo.child("master").proc
+            master = None if stop else demo.child("master").proc
             last_print = 0.0
-            while not stop and master.poll() is None:
+            while master is not None and not stop and master.poll() is None:
                 if any(c.proc.poll() is not None for c in demo.children if c.role != "master"):
                     break  # a node died: stop the run, report what we have
                 inbox.wait(0.05)  # drain as states arrive, so the latency shown is the link's

@@ -89,9 +89,11 @@ def test_injected_delay_and_jitter_are_measured(cluster):
     # 3.7 ms once seen under CPU steal, so the band is asymmetric (never below the injected)
     assert 98.0 <= s["latency_ms_p50"] <= 106.0, s["latency_ms_p50"]
     # Uniform +-10 ms jitter: interquartile range 10 ms, std 10/sqrt(3) = 5.8 ms (plus sub-ms
-    # transport and tick release). The IQR is robust to scheduling outliers on a busy machine.
+    # transport and tick release). The IQR is robust to scheduling outliers on a busy machine,
+    # so it pins the width; the std is not (9.1 ms in a suite run under emulated CPU steal,
+    # 12.7-15.6 ms with a second suite beside it), so it only shows that the jitter is there.
     assert 8.5 <= s["latency_ms_p75"] - s["latency_ms_p25"] <= 11.5
-    assert 4.5 <= s["latency_ms_std"] <= 9.0
+    assert s["latency_ms_std"] >= 4.5
     assert s["latency_ms_p99"] <= 115.0
     assert s["stale_drops"] > 0  # jitter reorders; late ones are dropped, never applied
 

@@ -41,11 +41,14 @@ def test_demo_recording_has_every_entity_and_consistent_data(tmp_path):
         tm.GAINS_KD: 100, tm.LINK_LATENCY_MS: 100, tm.LINK_LOSS: 100, tm.LINK_STALE_DROPS: 100,
         tm.TUNER_REWARD: 1, tm.SLAVE_DEADLINE_MISSES: 1,
     }
+    # The slave and the tuner log from their own start, before the master's (the demo starts
+    # it once they are up), and a little after its end; so count within the master's run.
+    t_run = data[tm.MASTER_SETPOINT][0]
     for entity, hz in expected_hz.items():
         assert entity in data, f"{entity} missing; have {sorted(data)}"
-        n = len(data[entity][0])
-        # the slave runs a little longer than the master's window; a few samples of slack
-        assert hz * duration * 0.9 - 3 <= n <= hz * (duration + 3.0) + 3, (entity, n)
+        t = data[entity][0]
+        n = int(np.count_nonzero((t >= t_run[0]) & (t <= t_run[-1])))
+        assert hz * duration * 0.9 - 3 <= n <= hz * (duration + 0.5) + 3, (entity, n)
     t_sp, sp = data[tm.SLAVE_SETPOINT_RECEIVED]
     t_x, x = data[tm.SLAVE_ACTUAL_CARRIAGE]
     t_e, e = data[tm.SLAVE_ERROR]

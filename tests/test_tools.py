@@ -194,11 +194,13 @@ def test_a_signal_during_the_demo_exits_128_plus_signal_and_stops_every_child(si
                             stdout=out.open("w"), stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     deadline = time.monotonic() + 60
-    while "router tcp/" not in out.read_text() and time.monotonic() < deadline:
+    children: list[psutil.Process] = []
+    # router, slave, tuner, then the master once the slave and the tuner are up
+    while len(children) < 4 and time.monotonic() < deadline:
         assert proc.poll() is None, proc.stderr.read()
         time.sleep(0.1)
-    children = psutil.Process(proc.pid).children(recursive=True)
-    assert len(children) >= 4, children  # router, slave, tuner, master
+        children = psutil.Process(proc.pid).children(recursive=True)
+    assert len(children) >= 4, children
     time.sleep(2.0)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
