@@ -73,10 +73,12 @@ class ZenohConfig:
     for recordings and tests). ``tx_queue_batches`` (1..16, default 16; Zenoh's own default is
     2) is the depth of each link's transmit queue for data messages: a put that finds it full
     waits 1 ms (Zenoh's ``wait_before_drop``), then is dropped under ``"drop"``. Zenoh drops the
-    *new* message, so a shallow queue buys no freshness; it only loses a host's stall. Measured
-    in the 2-minute soak under emulated CPU steal (2 of every 14 ms on both cores), States
-    received on an unimpaired link: 93.3, 93.5 and 97.4 % with 2 batches, 99.95, 99.98 and
-    100 % with 16 (``tests/test_soak.py`` judges >= 99.9 %).
+    *new* message, so a shallow queue buys no freshness; it only loses what a stalled host
+    queued. The price of a deep one: that backlog arrives late rather than never, so latency
+    tails measured across a stall grow (receivers judge staleness by each message's ``t``).
+    Measured in the 2-minute soak under emulated CPU steal (2 of every 14 ms on both cores),
+    States received on an unimpaired link: 93.3, 93.5 and 97.4 % with 2 batches, 99.95, 99.98
+    and 100 % with 16 (``tests/test_soak.py`` judges >= 99.9 %).
     ``security`` (a :class:`net.security.SecurityConfig`, default none) adds TLS files,
     user/password and access-control rules.
 
