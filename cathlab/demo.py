@@ -78,9 +78,8 @@ class Demo:
     children: list[Child] = field(default_factory=list)
     #: Where the processes run (``None``: here, on loopback); see :class:`cathlab.hosts.Placement`.
     placement: Any = None
-    #: The arguments every node gets, and the ``--set`` ones (set by :meth:`start`).
-    _common: list[str] = field(default_factory=list, repr=False)
-    _sets: list[str] = field(default_factory=list, repr=False)
+    #: The master's command line, made by :meth:`start` with the others' (run by :meth:`start_master`).
+    _master_args: list[str] = field(default_factory=list, repr=False)
 
     @property
     def endpoint(self) -> str:
@@ -121,12 +120,12 @@ class Demo:
         tuner = ["--tuner", self.tuner] if self.tuner else []
         self._start("tuner", [self.scenario, *sets, "--connect", self._connect("tuner"), *common,
                               *tuner, *self.tuner_args])
-        self._common, self._sets = common, sets
+        self._master_args = [self.scenario, *sets, "--connect", self._connect("master"), *common,
+                             "--duration", str(self.duration)]
 
     def start_master(self) -> None:
         """Start the master (after :meth:`start`): its ``duration`` of setpoints begins now."""
-        self._start("master", [self.scenario, *self._sets, "--connect", self._connect("master"),
-                               *self._common, "--duration", str(self.duration)])
+        self._start("master", self._master_args)
 
     def wait_up(self, bus: ZenohBus, stop: StopFlag, timeout_s: float = READY_TIMEOUT_S) -> None:
         """Until the slave and the tuner have declared their liveliness tokens (so their
