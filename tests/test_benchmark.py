@@ -157,6 +157,27 @@ def test_small_suite_end_to_end_is_resumable(tmp_path: Path):
     assert (out / "results.csv").read_text() == before
 
 
+def test_train_with_an_env_steps_budget_records_it(tmp_path: Path, capsys):
+    """cathlab train --agent adaptive-15k: the budget is in env steps (the preset's, or
+    --env-steps), the last episode cut at it; --episodes alone counts episodes again."""
+    from cathlab.cli import main as cathlab_main
+    from tuner.drl.policy import load_policy
+
+    out = tmp_path / "adaptive-15k-s0.pt"
+    assert cathlab_main(["train", "adaptive", "--agent", "adaptive-15k", "--env-steps", "5",
+                         "--steps", "3", "--eval-episodes", "1", "--out", str(out),
+                         "--quiet"]) == 0
+    assert "5 env steps (3-step episodes)" in capsys.readouterr().err
+    meta = load_policy(out).metadata
+    assert [r["steps"] for r in meta["metrics"]] == [3, 2]
+    assert meta["training"]["env_steps"] == 5 and meta["config"]["env_steps"] == 5
+    assert cathlab_main(["train", "adaptive", "--agent", "adaptive-15k", "--episodes", "1",
+                         "--steps", "3", "--eval-episodes", "1", "--out", str(out),
+                         "--quiet"]) == 0
+    assert "1 episodes x 3 steps" in capsys.readouterr().err
+    assert load_policy(out).metadata["config"]["env_steps"] == 0
+
+
 def test_transfer_command_writes_episodes_to_zn_per_seed_and_mode(tmp_path: Path):
     """cathlab transfer on a real (1-episode) policy: a curve per mode, its table, resumable."""
     from cathlab.cli import main as cathlab_main

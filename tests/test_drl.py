@@ -76,6 +76,7 @@ def test_config_defaults_are_the_papers():
     ({"gain_bounds": (0.0, 1.0)}, "gain_bounds"), ({"base_gains": "zn"}, "base_gains"),
     ({"epsilon_end": 0.5, "epsilon_start": 0.1}, "epsilon_end"), ({"loss": "l1"}, "loss"),
     ({"replay_capacity": 8, "batch_size": 32}, "replay_capacity"), ({"window": 0}, "window"),
+    ({"env_steps": -1}, "env_steps"), ({"env_steps": 1.5}, "env_steps"),
 ])
 def test_config_rejects_bad_values(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -204,6 +205,19 @@ def test_training_metrics_and_callback_stop():
     assert set(m[0]) >= {"steps", "total_reward", "final_error_mm", "mean_last10_final_error_mm",
                          "epsilon", "loss", "gains", "env_steps"}
     assert m[1]["env_steps"] == 12 and m[1]["loss"] is not None
+
+
+def test_an_env_steps_budget_counts_steps_not_episodes():
+    """With env_steps the run takes exactly that many steps (the last episode cut), however many
+    episodes that needs; a fine-tuning run's budget counts from the agent's own steps."""
+    cfg = replace(SMALL, env_steps=14, episodes=100)
+    agent, m = train(cfg, FAST_ENV, seed=0, steps=6, progress=False)
+    assert [r["steps"] for r in m] == [6, 6, 2] and agent.steps == m[-1]["env_steps"] == 14
+    agent, m2 = train(replace(cfg, env_steps=5), FAST_ENV, seed=0, steps=6, progress=False,
+                      agent=agent)
+    assert [r["steps"] for r in m2] == [5] and agent.steps == 19
+    _, m3 = train(replace(cfg, episodes=2), FAST_ENV, seed=0, steps=6, progress=False)
+    assert [r["steps"] for r in m3] == [6, 6]  # episodes still cap the run
 
 
 def test_env_kwargs_that_contradict_the_config_are_rejected():

@@ -104,6 +104,7 @@ def test_master_topology_puts_the_network_inside_the_loop():
 @pytest.mark.parametrize(("argv", "message"), [
     (["train", "--episodes", "0"], "argument --episodes: '0': expected an integer >= 1"),
     (["train", "--steps", "-5"], "argument --steps: '-5': expected an integer >= 1"),
+    (["train", "--env-steps", "0"], "argument --env-steps: '0': expected an integer >= 1"),
     (["run", "paper", "--seed", "-1"], "argument --seed: '-1': expected an integer in [0, 2147483647]"),
     (["demo", "--seed", "x"], "argument --seed: 'x': expected an integer in [0, 2147483647]"),
     (["tune", "paper", "--tuner", "optimal", "--workers", "0"], "argument --workers: '0'"),

@@ -184,9 +184,14 @@ def cmd_train(args: argparse.Namespace) -> int:
         episodes = 20 if agent is not None else config.episodes
     # The turns held at setpoint 0 at an episode's start (the paper's 10 of 100) must leave at
     # least one turn to measure, or a tiny budget measures nothing.
-    config = replace(config, episodes=episodes, steps=steps,
+    env_steps = config.env_steps if args.env_steps is None else args.env_steps
+    if args.episodes is not None and args.env_steps is None:
+        env_steps = 0  # --episodes alone: the episodes are the budget
+    config = replace(config, episodes=episodes, steps=steps, env_steps=env_steps,
                      zero_first=min(config.zero_first, steps - 1))
-    print(f"{what}: {episodes} episodes x {steps} steps, seed {args.seed}", file=sys.stderr)
+    budget = (f"{env_steps} env steps ({steps}-step episodes)" if env_steps
+              else f"{episodes} episodes x {steps} steps")
+    print(f"{what}: {budget}, seed {args.seed}", file=sys.stderr)
     t0 = _time.perf_counter()
     agent, metrics = train(config, env_kwargs, seed=args.seed, agent=agent,
                            progress=show_progress(quiet=args.quiet))
@@ -278,16 +283,22 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     tr = sub.add_parser("train", help="train a DRL tuner (the paper's agent or the adaptive one) "
                         "and save a policy file")
     scenario_args(tr, optional=True)
-    tr.add_argument("--agent", choices=("paper", "adaptive", "adaptive-final"),
+    from tuner.drl.config import PRESETS  # no torch: the parser stays quick
+
+    tr.add_argument("--agent", choices=tuple(PRESETS),
                     help="the agent (tuner/drl/config.py PRESETS): the paper's DQN (default), "
-                         "the adaptive one, or the adaptive one rewarded by the log of each "
-                         "window's final error")
+                         "the adaptive one, the adaptive one rewarded by the log of each "
+                         "window's final error, or the adaptive one with its budget in env "
+                         "steps (15,000)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")
     tr.add_argument("--episodes", type=int_in(1),
                     help="episodes (default: the agent's budget; paper 20, adaptive 300; "
                          "20 with --init)")
+    tr.add_argument("--env-steps", type=int_in(1), metavar="N",
+                    help="the budget in env steps, whatever the episodes (default: the agent's; "
+                         "adaptive-15k 15,000, the others count episodes)")
     tr.add_argument("--steps", type=int_in(1),
                     help="tuning steps per episode (default: the scenario's setpoints.count; "
                          "paper 100)")

@@ -47,7 +47,10 @@ class DrlConfig:
     """Hyper-parameters of the DQN agent, its networks and its training run.
 
     Attributes:
-        episodes: training episodes (paper: 20).
+        episodes: training episodes (paper: 20); with ``env_steps`` the most episodes.
+        env_steps: the training budget in env steps (0: ``episodes`` alone sets it). Training
+            stops the moment the agent has taken this many steps, mid-episode if need be, so an
+            agent whose episodes end early (unstable) still gets the whole budget of data.
         steps: tuning steps per episode (paper: 100 "step units").
         gain_bounds: ``(kmin, kmax)`` of every gain (paper: [1e-2, 1.0]).
         base_gains: start gains of each training episode: ``"random"`` (paper: uniform within
@@ -90,6 +93,7 @@ class DrlConfig:
     """
 
     episodes: int = 20
+    env_steps: int = 0
     steps: int = 100
     gain_bounds: tuple[float, float] = (0.01, 1.0)
     base_gains: str = "random"
@@ -124,6 +128,7 @@ class DrlConfig:
         object.__setattr__(self, "gain_bounds", tuple(self.gain_bounds))
         object.__setattr__(self, "dense_units", tuple(self.dense_units))
         _int("episodes", self.episodes, 1)
+        _int("env_steps", self.env_steps, 0)
         _int("steps", self.steps, 1)
         lo_hi = self.gain_bounds
         if not (len(lo_hi) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -225,7 +230,7 @@ class DrlConfig:
 #:   dueling head, the stability shield, a short discount (0.5: an absolute gain set acts for
 #:   the window it is commanded for), start gains half the paper's and half log-uniform, and
 #:   an exploration schedule and replay sized for its budget: 300 episodes of the adaptive
-#:   scenario's 50 steps, 15 000 env steps.
+#:   scenario's 50 steps (at most 15 000 env steps; episodes that end unstable make it fewer).
 PRESETS: dict[str, DrlConfig] = {
     "paper": DrlConfig(),
     "adaptive": DrlConfig(
@@ -238,3 +243,7 @@ PRESETS: dict[str, DrlConfig] = {
 #: * ``adaptive-final``: ``adaptive`` with the ``"final"`` reward (the log of each window's final
 #:   error, the quantity the benchmark scores, in place of Eq. 8-9 and the log-RMS term).
 PRESETS["adaptive-final"] = replace(PRESETS["adaptive"], reward="final")
+#: * ``adaptive-15k``: ``adaptive`` with its budget counted in env steps, 15 000 of them, as
+#:   ``adaptive``'s 300 x 50 would be if no episode ended early. ``adaptive``'s episodes end
+#:   unstable often enough that its 300 take 9 000-10 000 steps (the shipped seeds: 8 996-9 954).
+PRESETS["adaptive-15k"] = replace(PRESETS["adaptive"], env_steps=15_000, episodes=100_000)

@@ -13,7 +13,8 @@ a tqdm bar, and returns the agent and one metrics dict per episode:
 key                                meaning
 =================================  ===========================================================
 ``episode``                        index (0-based)
-``steps``                          tuning steps taken (fewer than ``steps`` if it went unstable)
+``steps``                          tuning steps taken (fewer than ``steps`` if it went unstable
+                                   or the ``env_steps`` budget ran out)
 ``env_steps``                      cumulative env steps after this episode
 ``total_reward``, ``mean_reward``  sum and mean of the step rewards
 ``final_error_mm``                 \\|error\\| at the end of the episode's last window
@@ -39,6 +40,11 @@ Example:
     >>> agent, metrics = train(cfg, make_env(cfg, {"period_s": 0.1}), seed=0, progress=False)
     >>> [m["steps"] for m in metrics], metrics[-1]["env_steps"]
     ([3, 3], 6)
+    >>> from dataclasses import replace
+    >>> _, m = train(replace(cfg, env_steps=5), make_env(cfg, {"period_s": 0.1}), seed=0,
+    ...              progress=False)                # a budget in env steps: 3 + 2
+    >>> [r["steps"] for r in m], m[-1]["env_steps"]
+    ([3, 2], 5)
     >>> r = evaluate(agent, make_env(cfg, {"period_s": 0.1}, base_gains="paper"), seed=1, episodes=1)
     >>> r.n_windows
     2
@@ -92,8 +98,10 @@ def train(
     agent: DqnAgent | None = None,
 ) -> tuple[DqnAgent, list[dict[str, Any]]]:
     """Train a DQN tuner for ``config.episodes`` episodes on ``env`` (built for ``config``:
-    :func:`check_env`). ``agent`` continues a given agent (its replay, schedule and weights:
-    fine-tuning) instead of a new one. Returns ``(agent, per-episode metrics)``."""
+    :func:`check_env`), or until it has taken ``config.env_steps`` env steps when that is set
+    (the last episode cut at the budget, like a truncated one). ``agent`` continues a given
+    agent (its replay, schedule and weights: fine-tuning) instead of a new one; its budget
+    counts from where it stands. Returns ``(agent, per-episode metrics)``."""
     check_env(config, env)
     spec = EnvSpec.from_env(env)
     if agent is None:
@@ -104,10 +112,14 @@ def train(
     metrics: list[dict[str, Any]] = []
     threads = torch.get_num_threads()
     torch.set_num_threads(config.torch_threads)
-    bar = tqdm(total=config.episodes * config.steps, disable=not progress, desc="train drl",
-               unit="step", leave=False, dynamic_ncols=True)
+    budget = config.env_steps or math.inf  # env steps this run may take
+    start = agent.steps
+    bar = tqdm(total=min(config.episodes * config.steps, budget), disable=not progress,
+               desc="train drl", unit="step", leave=False, dynamic_ncols=True)
     try:
         for ep in range(config.episodes):
+            if agent.steps - start >= budget:
+                break
             obs, info = env.reset(seed=seed if ep == 0 else None)
             state.begin(obs, info["gains"])
             rewards: list[float] = []
@@ -124,7 +136,7 @@ def train(
                     losses.append(loss)
                 rewards.append(float(r))
                 finals.append(float(info["final_error_mm"]))
-                if terminated or truncated:
+                if terminated or truncated or agent.steps - start >= budget:
                     break
             agent.end_episode()  # a truncated episode's pending n-step transitions
             bar.update(len(rewards))
