@@ -11,8 +11,16 @@ draw, its topology, the step it went unstable at (or the episode's end) and its 
 Also, from the policy file's training curve, the fraction of episodes that ended unstable
 before step 20, in the first and the last 100 episodes.
 
+``preferences``: does a trained policy prefer different actions on different draws? It runs
+greedily to the decision after the first tracking window (the first time the response to a
+setpoint is seen) and takes the Q-values there; per draw, the greedy action and the top three.
+Then the mean Spearman correlation of the Q-values over the actions between two draws of the
+same topology, and between a loop draw and a slave-side one. 1 means the same ranking of
+actions everywhere: a policy whose state value follows the draw but whose choice does not.
+
     python bench/drl_diagnostics.py alignment [--seeds 500-519] [--steps 40]
     python bench/drl_diagnostics.py early-ends POLICY.pt [--seeds 600-611] [--steps 25]
+    python bench/drl_diagnostics.py preferences POLICY.pt [--seeds 600-611]
 
 Figures quoted in the README (one run each): alignment over seeds 500-519, mean Spearman 0.960
 (Eq. 8-9), 0.962 (log), 0.977 (final); early-ends of policies/adaptive/adaptive-s0.pt on seeds
@@ -23,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -132,6 +141,59 @@ def early_ends(policy: str, seeds: list[int], steps: int = 25) -> list[dict]:
     return out
 
 
+def preferences(policy: str, seeds: list[int]) -> dict:
+    """Q-values of ``policy`` at the decision after the first tracking window, per draw, and
+    how alike their action rankings are within and across topologies."""
+    from itertools import combinations
+
+    from scipy.stats import spearmanr
+
+    from tuner.actions import ACTION_SETS, action_names
+    from tuner.drl.policy import load_policy
+    from tuner.drl.train import GreedyChooser
+
+    pol = load_policy(policy)
+    names = action_names(ACTION_SETS[pol.config.actions])
+    at = pol.config.zero_first + 1  # decisions taken before it: the zero windows and one more
+    env = _env(pol.config, at + 1)
+    chooser = GreedyChooser(pol)
+    draws = []
+    for seed in seeds:
+        obs, info = env.reset(seed=seed)
+        chooser.begin(obs, info)
+        alive = True
+        for _ in range(at):
+            a = chooser.act(obs)
+            obs, _, term, _, _ = env.step(a)
+            chooser.after(a, obs)
+            if term:
+                alive = False
+                break
+        if not alive:
+            print(json.dumps({"seed": seed, "topology": env.last_draw.topology,
+                              "ended_before": at}), flush=True)
+            continue
+        q = np.asarray(pol.q_values(chooser.state.stack()), dtype=float)
+        top = [names[i] for i in np.argsort(-q)[:3]]
+        d = env.last_draw
+        draws.append({"seed": seed, "topology": d.topology, "q": q})
+        print(json.dumps({"seed": seed, "topology": d.topology,
+                          "loop_delay_ms": round(1e3 * d.loop_delay_s, 1) if d.topology == "master"
+                          else 0.0, "greedy": names[chooser.act(obs)], "top3": top,
+                          "value": round(float(q.max()), 2)}), flush=True)
+    same, cross = [], []
+    for a, b in combinations(draws, 2):
+        rho = float(spearmanr(a["q"], b["q"]).statistic)
+        (same if a["topology"] == b["topology"] else cross).append(rho)
+    out = {"same_topology": float(np.mean(same)) if same else math.nan,
+           "across_topologies": float(np.mean(cross)) if cross else math.nan,
+           "pairs": (len(same), len(cross))}
+    print(f"Spearman of the Q-values over the actions: same topology {out['same_topology']:.3f} "
+          f"({len(same)} pairs), loop vs slave-side {out['across_topologies']:.3f} "
+          f"({len(cross)} pairs)")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench/drl_diagnostics.py",
                                  description=__doc__.splitlines()[0])
@@ -143,7 +205,13 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("policy")
     e.add_argument("--seeds", default="600-611")
     e.add_argument("--steps", type=int, default=25)
+    q = sub.add_parser("preferences", help="whether a policy's action ranking follows the draw")
+    q.add_argument("policy")
+    q.add_argument("--seeds", default="600-611")
     args = ap.parse_args(argv)
+    if args.what == "preferences":
+        preferences(args.policy, _seeds(args.seeds))
+        return 0
     if args.steps <= SKIP:
         ap.error(f"--steps {args.steps}: expected more than the {SKIP} zero-setpoint windows")
     if args.what == "alignment":

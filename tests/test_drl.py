@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -490,3 +491,29 @@ def test_sample_efficiency_bench_quick_runs_and_prints_its_table():
     assert "ratio ours/SAC" in out and "ZN-normalised score" in out
     for name in ("drl (ours", "drl (the paper", "SB3 SAC", "SB3 PPO", "RecurrentPPO"):
         assert name in out
+
+
+def test_drl_diagnostics_preferences_compares_action_rankings_across_draws(tmp_path):
+    """bench/drl_diagnostics.py preferences on a real (1-episode) adaptive policy: one line per
+    draw, then the within- and across-topology rank correlations over every pair of draws."""
+    import json as json_mod
+
+    pol = tmp_path / "adaptive-s0.pt"
+    from cathlab.cli import main as cathlab_main
+
+    assert cathlab_main(["train", "adaptive", "--agent", "adaptive", "--episodes", "1", "--steps",
+                         "4", "--eval-episodes", "1", "--out", str(pol), "--quiet"]) == 0
+    out = subprocess.run([sys.executable, str(ROOT / "bench" / "drl_diagnostics.py"),
+                          "preferences", str(pol), "--seeds", "600-605"], check=True,
+                         capture_output=True, text=True, cwd=ROOT, timeout=300).stdout
+    lines = out.strip().splitlines()
+    draws = [json_mod.loads(x) for x in lines[:-1]]
+    assert [d["seed"] for d in draws] == list(range(600, 606))
+    alive = [d for d in draws if "greedy" in d]
+    topo = [d["topology"] for d in alive]
+    same = sum(a == b for i, a in enumerate(topo) for b in topo[i + 1:])
+    cross = len(topo) * (len(topo) - 1) // 2 - same
+    assert f"({same} pairs)" in lines[-1] and f"({cross} pairs)" in lines[-1], out
+    assert {"master", "slave"} <= set(topo), out  # the draws cover both topologies
+    rhos = re.findall(r"(-?\d\.\d{3}) \(", lines[-1])
+    assert len(rhos) == 2 and all(-1.0 <= float(r) <= 1.0 for r in rhos), lines[-1]
