@@ -176,11 +176,21 @@ def preferences(policy: str, seeds: list[int]) -> dict:
         q = np.asarray(pol.q_values(chooser.state.stack()), dtype=float)
         top = [names[i] for i in np.argsort(-q)[:3]]
         d = env.last_draw
-        draws.append({"seed": seed, "topology": d.topology, "q": q})
+        greedy = names[chooser.act(obs)]
+        draws.append({"seed": seed, "topology": d.topology, "q": q, "greedy": greedy})
         print(json.dumps({"seed": seed, "topology": d.topology,
                           "loop_delay_ms": round(1e3 * d.loop_delay_s, 1) if d.topology == "master"
-                          else 0.0, "greedy": names[chooser.act(obs)], "top3": top,
+                          else 0.0, "greedy": greedy, "top3": top,
                           "value": round(float(q.max()), 2)}), flush=True)
+    ended = len(seeds) - len(draws)
+    for topo in ("master", "slave"):
+        picks = [r["greedy"] for r in draws if r["topology"] == topo]
+        if picks:
+            best = max(set(picks), key=picks.count)
+            print(f"topology {topo}: {len(picks)} draws reached it, {len(set(picks))} distinct "
+                  f"greedy action(s), most often {best} ({picks.count(best)} of {len(picks)})")
+    if ended:
+        print(f"{ended} draw(s) ended unstable before it")
     same, cross = [], []
     for a, b in combinations(draws, 2):
         rho = float(spearmanr(a["q"], b["q"]).statistic)

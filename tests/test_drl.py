@@ -507,7 +507,7 @@ def test_drl_diagnostics_preferences_compares_action_rankings_across_draws(tmp_p
                           "preferences", str(pol), "--seeds", "600-605"], check=True,
                          capture_output=True, text=True, cwd=ROOT, timeout=300).stdout
     lines = out.strip().splitlines()
-    draws = [json_mod.loads(x) for x in lines[:-1]]
+    draws = [json_mod.loads(x) for x in lines if x.startswith("{")]
     assert [d["seed"] for d in draws] == list(range(600, 606))
     alive = [d for d in draws if "greedy" in d]
     topo = [d["topology"] for d in alive]
