@@ -18,9 +18,15 @@ Then the mean Spearman correlation of the Q-values over the actions between two 
 same topology, and between a loop draw and a slave-side one. 1 means the same ranking of
 actions everywhere: a policy whose state value follows the draw but whose choice does not.
 
+``panel``: what holding one gain set of the action grid does on each draw (the same draws as
+``early-ends`` and ``preferences``: the adaptive agent's env, its shield on), so a policy's
+choice can be set against the sets that survive. Per draw: how many of the 48 sets reach the
+end, the best one and its mean final error; per topology, the commonest best set.
+
     python bench/drl_diagnostics.py alignment [--seeds 500-519] [--steps 40]
     python bench/drl_diagnostics.py early-ends POLICY.pt [--seeds 600-611] [--steps 25]
     python bench/drl_diagnostics.py preferences POLICY.pt [--seeds 600-611]
+    python bench/drl_diagnostics.py panel [--seeds 600-611] [--steps 20]
 
 Figures quoted in the README (one run each): alignment over seeds 500-519, mean Spearman 0.960
 (Eq. 8-9), 0.962 (log), 0.977 (final); early-ends of policies/adaptive/adaptive-s0.pt on seeds
@@ -204,6 +210,49 @@ def preferences(policy: str, seeds: list[int]) -> dict:
     return out
 
 
+def panel(seeds: list[int], steps: int = 20) -> list[dict]:
+    """Each grid set held (its ``set`` action every step) on each draw: survival and the mean
+    final error of the tracking windows."""
+    from tuner.actions import ACTION_SETS, GRID, SET
+    from tuner.drl.config import PRESETS
+
+    cfg = PRESETS["adaptive"]
+    sets = [i for i, (j, _) in enumerate(ACTION_SETS[cfg.actions]) if j == SET]
+    env = _env(cfg, steps)
+    out = []
+    for seed in seeds:
+        rows = []
+        for a in sets:
+            env.reset(seed=seed)
+            errors, survived = [], True
+            for t in range(steps):
+                _, _, term, _, info = env.step(a)
+                if term:
+                    survived = False
+                    break
+                if t >= SKIP:
+                    errors.append(info["final_error_mm"])
+            rows.append((GRID[ACTION_SETS[cfg.actions][a][1]], survived,
+                         float(np.mean(errors)) if errors else math.nan))
+        d = env.last_draw
+        ok = sorted((r for r in rows if r[1]), key=lambda r: r[2])
+        row = {"seed": seed, "topology": d.topology,
+               "loop_delay_ms": round(1e3 * d.loop_delay_s, 1) if d.topology == "master" else 0.0,
+               "survive": len(ok), "of": len(rows),
+               "best": list(ok[0][0]) if ok else None,
+               "best_mm": round(ok[0][2], 5) if ok else None,
+               "next": [list(r[0]) for r in ok[1:4]]}
+        out.append(row)
+        print(json.dumps(row), flush=True)
+    for topo in ("master", "slave"):
+        best = [tuple(r["best"]) for r in out if r["topology"] == topo and r["best"]]
+        if best:
+            common = max(set(best), key=best.count)
+            print(f"topology {topo}: best held set {common} on {best.count(common)} of "
+                  f"{len(best)} draws; kp of the best: {sorted({b[0] for b in best})}")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="bench/drl_diagnostics.py",
                                  description=__doc__.splitlines()[0])
@@ -218,6 +267,9 @@ def main(argv: list[str] | None = None) -> int:
     q = sub.add_parser("preferences", help="whether a policy's action ranking follows the draw")
     q.add_argument("policy")
     q.add_argument("--seeds", default="600-611")
+    g = sub.add_parser("panel", help="each gain set of the grid held on each draw")
+    g.add_argument("--seeds", default="600-611")
+    g.add_argument("--steps", type=int, default=20)
     args = ap.parse_args(argv)
     if args.what == "preferences":
         preferences(args.policy, _seeds(args.seeds))
@@ -226,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--steps {args.steps}: expected more than the {SKIP} zero-setpoint windows")
     if args.what == "alignment":
         alignment(_seeds(args.seeds), args.steps)
+    elif args.what == "panel":
+        panel(_seeds(args.seeds), args.steps)
     else:
         early_ends(args.policy, _seeds(args.seeds), args.steps)
     return 0

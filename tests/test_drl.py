@@ -517,3 +517,19 @@ def test_drl_diagnostics_preferences_compares_action_rankings_across_draws(tmp_p
     assert {"master", "slave"} <= set(topo), out  # the draws cover both topologies
     rhos = re.findall(r"(-?\d\.\d{3}) \(", lines[-1])
     assert len(rhos) == 2 and all(-1.0 <= float(r) <= 1.0 for r in rhos), lines[-1]
+
+
+def test_drl_diagnostics_panel_holds_each_grid_set_on_a_draw():
+    """bench/drl_diagnostics.py panel: every set of the grid held on one draw; the best is a
+    grid set that survived, and the count of survivors is bounded by the grid."""
+    import json as json_mod
+
+    from tuner.actions import GRID
+
+    out = subprocess.run([sys.executable, str(ROOT / "bench" / "drl_diagnostics.py"), "panel",
+                          "--seeds", "603", "--steps", "12"], check=True, capture_output=True,
+                         text=True, cwd=ROOT, timeout=300).stdout
+    row = json_mod.loads(out.splitlines()[0])
+    assert row["of"] == len(GRID) and 0 < row["survive"] <= len(GRID), out
+    assert tuple(row["best"]) in GRID and row["best_mm"] > 0, out
+    assert f"topology {row['topology']}: best held set" in out
