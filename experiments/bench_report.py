@@ -160,9 +160,11 @@ def _fmt(x: float) -> str:
 def table_md(rows: list[dict[str, Any]]) -> str:
     """The benchmark's markdown table (see the module docstring)."""
     by = _by(rows)
+    order = ["fixed", "fuzzy", "zn", "oracle", "oracle-nominal"]
+    # the fixed methods in that order, then the learned ones by name: the same columns whatever
+    # the order of the rows (or of a set's iteration)
     methods = sorted({r["method"] for r in rows},
-                     key=lambda m: (["fixed", "fuzzy", "zn", "oracle", "oracle-nominal"]
-                                    + [m]).index(m))
+                     key=lambda m: (order.index(m) if m in order else len(order), m))
     lines = ["# Benchmark", "",
              "Scored final error (mm) per condition: IQM [95 % stratified-bootstrap CI] over "
              "runs (training seeds x evaluation seeds); `!` marks a condition where some run was "

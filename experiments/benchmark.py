@@ -27,7 +27,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
 ``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
 ``OUT``: ``results.csv`` (one row per run; resumable), ``table.md`` (per condition: IQM and its
 stratified-bootstrap 95 % CI per method, ratios to ZN and to the oracle; per family, the
-normalised scores), ``profiles.png`` (performance profiles), ``meta.json``.
+normalised scores), ``profiles.png`` (performance profiles), ``meta.json`` (the suite, the
+policy files and methods of every run in the folder, and this invocation's run count and wall
+time).
 
 Example:
     >>> SUITES["small"].conditions
@@ -36,6 +38,7 @@ Example:
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -264,14 +267,29 @@ class Benchmark:
         from experiments.bench_report import write_outputs
 
         table = write_outputs(rows, self.out)
+        # The folder's policies and methods: a resumed run that adds one method keeps the
+        # provenance of the rows already there (those of this run's methods replace theirs).
+        before = _read_meta(self.out / "meta.json")
+        policies = {**before.get("policies", {}), **self.policies}
+        methods = list(dict.fromkeys([*before.get("methods", []), *self.methods]))
         meta = {"suite": asdict(self.suite), "base": self.base.name,
-                "policies": self.policies, "methods": list(self.methods),
+                "policies": policies, "methods": methods,
                 # this invocation's: a resumed one reports only what it ran (tuning, runs, tables)
                 "runs_this_invocation": len(tasks), "wall_s": time.perf_counter() - t0}
         from experiments.reproduce import versions, write_json_atomic
 
         write_json_atomic(self.out / "meta.json", {**meta, "versions": versions()})
         return table
+
+
+def _read_meta(path: Path) -> dict[str, Any]:
+    """A benchmark folder's meta.json, or ``{}`` when there is none or it is unreadable (it is
+    rewritten whole, atomically, at the end of the run)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
 
 
 def find_policies(folder: Path, prefix: str) -> list[tuple[int, str]]:

@@ -5,6 +5,7 @@ cathlab report): verdicts at the training-seed level, pairs across conditions x 
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
 
@@ -51,6 +52,32 @@ def test_the_bootstrap_cis_are_reproducible_and_leave_numpy_s_global_rng_alone()
     first = iqm_ci(scores)
     assert np.random.random() == expected_next
     assert iqm_ci(scores) == first and iqm_ci(scores, seed=1) != first
+
+
+def test_table_columns_do_not_depend_on_the_row_order_or_the_hash_seed(tmp_path: Path):
+    """table.md's columns: the fixed methods in their order, then the learned ones by name, in
+    every process (a set's iteration order changes with PYTHONHASHSEED)."""
+    import os
+    import subprocess
+    import sys
+
+    rows = _rows({("nominal", 0): 0.005, ("mass_x2", 0): 0.02})
+    rows += [{**r, "method": m} for r in rows if r["method"] == "drl"
+             for m in ("drl-final", "drl-15k", "drl-paper", "drl-z")]
+    data = tmp_path / "rows.json"
+    data.write_text(json.dumps(rows))
+    code = ("import json, sys; from experiments.bench_report import table_md; "
+            "rows = json.load(open(sys.argv[1])); "
+            "print(table_md(rows).splitlines()[4]); print(table_md(rows[::-1]).splitlines()[4])")
+    root = Path(__file__).resolve().parents[1]
+    heads = set()
+    for seed in ("1", "2", "3"):
+        out = subprocess.run([sys.executable, "-c", code, str(data)], cwd=root, check=True,
+                             capture_output=True, text=True,
+                             env={**os.environ, "PYTHONHASHSEED": seed}).stdout
+        heads.update(out.splitlines())
+    assert heads == {"| family | condition | fuzzy | zn | oracle | drl | drl-15k | drl-final | "
+                     "drl-paper | drl-z |"}, heads
 
 
 def test_verdicts_need_every_condition_and_every_run_stable():
@@ -155,6 +182,12 @@ def test_small_suite_end_to_end_is_resumable(tmp_path: Path):
     before = (out / "results.csv").read_text()
     assert cathlab_main(args) == 0  # resumed: nothing to do, the same rows
     assert (out / "results.csv").read_text() == before
+    # resumed for one method: the folder's meta keeps every method's provenance
+    assert cathlab_main([*args, "--methods", "fixed"]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["policies"]["drl"] == [[0, str(pol / "adaptive-s0.pt")]]
+    assert set(meta["methods"]) == {"fixed", "zn", "fuzzy", "oracle", "oracle-nominal"}
+    assert meta["runs_this_invocation"] == 0
 
 
 def test_train_with_an_env_steps_budget_records_it(tmp_path: Path, capsys):
