@@ -30,7 +30,10 @@ end, the best one and its mean final error; per topology, the commonest best set
 
 Figures quoted in the README (one run each): alignment over seeds 500-519, mean Spearman 0.960
 (Eq. 8-9), 0.962 (log), 0.977 (final); early-ends of policies/adaptive/adaptive-s0.pt on seeds
-600-611, 6 of 6 slave-side draws to the end, 2 of 6 loop draws.
+600-611, 6 of 6 slave-side draws to the end, 2 of 6 loop draws (s1-s4: 1, 3, 3, 0 of 6);
+panel on seeds 600-611, the best held set with kp 10 on 6 of 6 slave-side draws and kp 0.8 on 4
+of 6 loop draws; preferences of adaptive-s0..s3, Spearman across topologies 0.655, 0.690,
+0.814, 0.538 against 0.717, 0.706, 0.842, 0.709 within one.
 """
 
 from __future__ import annotations
