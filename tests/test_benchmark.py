@@ -209,6 +209,15 @@ def test_train_with_an_env_steps_budget_records_it(tmp_path: Path, capsys):
                          "--quiet"]) == 0
     assert "1 episodes x 3 steps" in capsys.readouterr().err
     assert load_policy(out).metadata["config"]["env_steps"] == 0
+    # fine-tuning a policy trained on a step budget counts episodes (20), not that budget
+    assert cathlab_main(["train", "adaptive", "--agent", "adaptive-15k", "--env-steps", "5",
+                         "--steps", "3", "--eval-episodes", "1", "--out", str(out),
+                         "--quiet"]) == 0
+    tuned = tmp_path / "tuned.pt"
+    assert cathlab_main(["train", "adaptive", "--init", str(out), "--steps", "3",
+                         "--eval-episodes", "1", "--out", str(tuned), "--quiet"]) == 0
+    assert "20 episodes x 3 steps" in capsys.readouterr().err
+    assert len(load_policy(tuned).metadata["metrics"]) == 20
 
 
 def test_transfer_command_writes_episodes_to_zn_per_seed_and_mode(tmp_path: Path):

@@ -184,9 +184,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         episodes = 20 if agent is not None else config.episodes
     # The turns held at setpoint 0 at an episode's start (the paper's 10 of 100) must leave at
     # least one turn to measure, or a tiny budget measures nothing.
-    env_steps = config.env_steps if args.env_steps is None else args.env_steps
-    if args.episodes is not None and args.env_steps is None:
-        env_steps = 0  # --episodes alone: the episodes are the budget
+    if args.env_steps is not None:
+        env_steps = args.env_steps
+    elif args.episodes is not None or agent is not None:
+        env_steps = 0  # --episodes alone, or fine-tuning (20 episodes): episodes are the budget
+    else:
+        env_steps = config.env_steps
     config = replace(config, episodes=episodes, steps=steps, env_steps=env_steps,
                      zero_first=min(config.zero_first, steps - 1))
     budget = (f"{env_steps} env steps ({steps}-step episodes)" if env_steps
@@ -298,7 +301,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "20 with --init)")
     tr.add_argument("--env-steps", type=int_in(1), metavar="N",
                     help="the budget in env steps, whatever the episodes (default: the agent's; "
-                         "adaptive-15k 15,000, the others count episodes)")
+                         "adaptive-15k 15,000, the others count episodes, and so does a "
+                         "fine-tuning run)")
     tr.add_argument("--steps", type=int_in(1),
                     help="tuning steps per episode (default: the scenario's setpoints.count; "
                          "paper 100)")
