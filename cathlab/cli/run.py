@@ -182,14 +182,14 @@ def cmd_train(args: argparse.Namespace) -> int:
         episodes = args.episodes
     else:  # the preset's budget; a fine-tuning run gets the paper's 20 episodes
         episodes = 20 if agent is not None else config.episodes
-    # The turns held at setpoint 0 at an episode's start (the paper's 10 of 100) must leave at
-    # least one turn to measure, or a tiny budget measures nothing.
     if args.env_steps is not None:
         env_steps = args.env_steps
     elif args.episodes is not None or agent is not None:
         env_steps = 0  # --episodes alone, or fine-tuning (20 episodes): episodes are the budget
     else:
         env_steps = config.env_steps
+    # The turns held at setpoint 0 at an episode's start (the paper's 10 of 100) must leave at
+    # least one turn to measure, or a tiny budget measures nothing.
     config = replace(config, episodes=episodes, steps=steps, env_steps=env_steps,
                      zero_first=min(config.zero_first, steps - 1))
     budget = (f"{env_steps} env steps ({steps}-step episodes)" if env_steps
