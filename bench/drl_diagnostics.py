@@ -115,6 +115,26 @@ def alignment(seeds: list[int], steps: int = 40, panel=PANEL) -> list[dict]:
     return out
 
 
+def _rollout(env, chooser, seed: int, steps: int) -> tuple[np.ndarray, int]:
+    """Run ``chooser`` greedily on the draw of ``seed`` for up to ``steps`` decisions; returns
+    the last observation and the step it went unstable at (``steps``: it did not)."""
+    obs, info = env.reset(seed=seed)
+    chooser.begin(obs, info)
+    for t in range(steps):
+        a = chooser.act(obs)
+        obs, _, term, _, _ = env.step(a)
+        chooser.after(a, obs)
+        if term:
+            return obs, t
+    return obs, steps
+
+
+def _commonest(items: list):
+    """The most frequent item; of tied ones, the first seen (a set's order changes from run to
+    run with PYTHONHASHSEED)."""
+    return max(items, key=items.count)
+
+
 def early_ends(policy: str, seeds: list[int], steps: int = 25) -> list[dict]:
     """Greedy rollouts of ``policy`` on training draws, and its training curve's early ends."""
     from tuner.drl.policy import load_policy
@@ -130,16 +150,7 @@ def early_ends(policy: str, seeds: list[int], steps: int = 25) -> list[dict]:
     chooser = GreedyChooser(pol)
     out = []
     for seed in seeds:
-        obs, info = env.reset(seed=seed)
-        chooser.begin(obs, info)
-        end = steps
-        for t in range(steps):
-            a = chooser.act(obs)
-            obs, _, term, _, info = env.step(a)
-            chooser.after(a, obs)
-            if term:
-                end = t
-                break
+        _, end = _rollout(env, chooser, seed, steps)
         row = {"seed": seed, "topology": env.last_draw.topology, "ended_at": end,
                "unstable": end < steps, "gains": [round(g, 4) for g in env.gains.as_tuple()]}
         out.append(row)
@@ -168,17 +179,8 @@ def preferences(policy: str, seeds: list[int]) -> dict:
     chooser = GreedyChooser(pol)
     draws = []
     for seed in seeds:
-        obs, info = env.reset(seed=seed)
-        chooser.begin(obs, info)
-        alive = True
-        for _ in range(at):
-            a = chooser.act(obs)
-            obs, _, term, _, _ = env.step(a)
-            chooser.after(a, obs)
-            if term:
-                alive = False
-                break
-        if not alive:
+        obs, end = _rollout(env, chooser, seed, at)
+        if end < at:
             print(json.dumps({"seed": seed, "topology": env.last_draw.topology,
                               "ended_before": at}), flush=True)
             continue
@@ -195,7 +197,7 @@ def preferences(policy: str, seeds: list[int]) -> dict:
     for topo in ("master", "slave"):
         picks = [r["greedy"] for r in draws if r["topology"] == topo]
         if picks:
-            best = max(set(picks), key=picks.count)
+            best = _commonest(picks)
             print(f"topology {topo}: {len(picks)} draws reached it, {len(set(picks))} distinct "
                   f"greedy action(s), most often {best} ({picks.count(best)} of {len(picks)})")
     if ended:
@@ -250,7 +252,7 @@ def panel(seeds: list[int], steps: int = 20) -> list[dict]:
     for topo in ("master", "slave"):
         best = [tuple(r["best"]) for r in out if r["topology"] == topo and r["best"]]
         if best:
-            common = max(set(best), key=best.count)
+            common = _commonest(best)
             print(f"topology {topo}: best held set {common} on {best.count(common)} of "
                   f"{len(best)} draws; kp of the best: {sorted({b[0] for b in best})}")
     return out
