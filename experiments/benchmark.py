@@ -38,7 +38,6 @@ Example:
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -269,7 +268,9 @@ class Benchmark:
         table = write_outputs(rows, self.out)
         # The folder's policies and methods: a resumed run that adds one method keeps the
         # provenance of the rows already there (those of this run's methods replace theirs).
-        before = _read_meta(self.out / "meta.json")
+        from experiments.report_common import _meta
+
+        before = _meta(self.out)
         policies = {**before.get("policies", {}), **self.policies}
         methods = list(dict.fromkeys([*before.get("methods", []), *self.methods]))
         meta = {"suite": asdict(self.suite), "base": self.base.name,
@@ -280,16 +281,6 @@ class Benchmark:
 
         write_json_atomic(self.out / "meta.json", {**meta, "versions": versions()})
         return table
-
-
-def _read_meta(path: Path) -> dict[str, Any]:
-    """A benchmark folder's meta.json, or ``{}`` when there is none or it is unreadable (it is
-    rewritten whole, atomically, at the end of the run)."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
 
 
 def find_policies(folder: Path, prefix: str) -> list[tuple[int, str]]:

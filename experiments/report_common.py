@@ -78,10 +78,12 @@ def find_outputs(root: Path) -> tuple[Path | None, list[Path]]:
 
 
 def _meta(folder: Path | None) -> dict:
+    """``folder/meta.json``, or ``{}`` when there is none, it is unreadable or not an object."""
     try:
-        return json.loads((folder / "meta.json").read_text()) if folder else {}
+        data = json.loads((folder / "meta.json").read_text()) if folder else {}
     except (OSError, json.JSONDecodeError):
         return {}
+    return data if isinstance(data, dict) else {}
 
 
 def _rel(root: Path, p: Path) -> str:
