@@ -34,6 +34,10 @@ The MDP (our reading of Omisore et al.; docs/ENV.md gives every choice and why):
 * **Impairments**: the scenario's ``[network]`` tables, per direction and topology. Two
   shorthands add whole tuning periods of delay: ``action_delay_steps = k`` on the gains
   (``tuner_to_slave``), ``obs_delay_steps = k`` on the tuner's state feed (``slave_to_tuner``).
+* **Reset options**: ``reset(options={"draw": d})`` runs the episode on a given
+  :class:`~cathlab.scenario.train.Draw` instead of drawing one (the same plant and link for
+  another episode: the DQN's teacher probes gain sets on it); ``{"zero_first": k}`` holds the
+  setpoint at 0 for ``k`` turns in this episode only. Any other key raises ``ValueError``.
 * **Seeds**: ``reset(seed=s)`` runs the episode exactly as ``cathlab run`` runs the scenario
   with seed ``s`` (setpoints, sensor noise, channels); ``reset()`` draws a new episode seed.
   ``trace=True`` keeps the per-tick carriage position (:meth:`PidTuningEnv.trajectory`).
@@ -122,6 +126,23 @@ def default_scenario() -> Scenario:
     controller and tuning bounds, gaussian setpoints, no impairment)."""
     return load_scenario_data({"name": "env"})
 
+
+
+def _reset_options(options: dict | None) -> dict:
+    """The validated ``reset`` options (see the module docstring)."""
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise ValueError(f"reset(options={options!r}): expected a dict or None")
+    unknown = sorted(set(options) - {"draw", "zero_first"})
+    if unknown:
+        raise ValueError(f"reset options {unknown}: expected some of ['draw', 'zero_first']")
+    if "draw" in options and not isinstance(options["draw"], Draw):
+        raise ValueError(f"reset option draw = {options['draw']!r}: expected a "
+                         "cathlab.scenario.train.Draw (env.last_draw of an earlier episode)")
+    if "zero_first" in options:
+        _positive("zero_first", options["zero_first"], integer=True, allow_zero=True)
+    return options
 
 class PidTuningEnv(gym.Env):
     """Tune the axial PID of the simulated slave, one tuning period per step.
@@ -332,12 +353,19 @@ class PidTuningEnv(gym.Env):
         episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         start = self._start_gains()
         sc = self.scenario
+        opts = _reset_options(options)
+        if "draw" in opts and self.train is None:
+            raise ValueError("reset(options={'draw': ...}): this env has no [train] table to draw "
+                             "from (randomize=False or none in the scenario)")
         if self.train is not None:  # this episode's plant, setpoint amplitude and network
-            self.last_draw = d = self.train.draw(self.np_random)
+            self.last_draw = d = opts["draw"] if "draw" in opts else self.train.draw(self.np_random)
             sc = apply_draw(sc, d)
             sp = dict(sc.setpoints)
             sp.update(mean_mm=sp["mean_mm"] * d.setpoint_scale, std_mm=sp["std_mm"] * d.setpoint_scale)
             sc = replace(sc, setpoints=sp)
+        if "zero_first" in opts:
+            sc = replace(sc, setpoints={**sc.setpoints,
+                                        "zero_first": min(opts["zero_first"], self.episode_steps)})
         sc = replace(sc, seed=episode_seed,
                      controller=replace(sc.controller, axial=start))
         if self.stack is not None:
