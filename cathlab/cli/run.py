@@ -206,12 +206,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     meta = {"scenario": scenario.name, "command": " ".join(["cathlab", *sys.argv[1:]]),
             "metrics": metrics, "train_wall_s": wall,
             "init": str(args.init) if args.init is not None else None,
-            "training": {"episodes": episodes, "steps": steps, "env_steps": agent.steps},
+            "training": {"episodes": episodes, "steps": steps, "env_steps": agent.steps,
+                         "teacher_env_steps": agent.teacher["env_steps"] if agent.teacher else 0},
             "evaluation": {"seed": args.seed + 10_000, "episodes": args.eval_episodes,
                            "final_error_mm_mean": held.mean_mm, "final_error_mm_std": held.std_mm,
                            "base_gains_final_error_mm_mean": base.mean_mm}}
     save_policy(agent, out, meta)
     png = save_curves(metrics, out.with_suffix(".png"), title=f"{scenario.name}, seed {args.seed}")
+    if agent.teacher:
+        t = agent.teacher
+        print(f"teacher: {len(t['draws'])} draws, {t['demonstrations']} demonstrations, "
+              f"{t['env_steps']} env steps (total with the agent's: {t['env_steps'] + agent.steps})")
     print(f"saved {out} and {png} ({wall:.1f} s of training)")
     print(f"held-out final error: {held.mean_mm:.4f} +- {held.std_mm:.4f} mm "
           f"(base gains {base.mean_mm:.4f} mm)")

@@ -38,7 +38,7 @@ from torch import nn
 from tuner.drl.bounding import BoundingActor, PolicyState
 from tuner.drl.config import DrlConfig
 from tuner.drl.networks import QNetwork, masked_argmax, masked_max
-from tuner.drl.replay import ReplayBuffer
+from tuner.drl.replay import Batch, ReplayBuffer
 from tuner.drl.spec import EnvSpec
 
 
@@ -70,6 +70,21 @@ def greedy_action(net: nn.Module, stack: np.ndarray, mask: np.ndarray) -> int:
     with torch.no_grad():
         q = net(torch.from_numpy(np.ascontiguousarray(stack, dtype=np.float32))[None])
         return int(masked_argmax(q, torch.from_numpy(np.asarray(mask, dtype=bool))[None])[0])
+
+
+def margin_loss(q: torch.Tensor, demo_actions: torch.Tensor, margin: float) -> torch.Tensor:
+    """DQfD's supervised large-margin loss (Hester et al. 2018, Eq. 2), averaged over rows:
+    ``max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E)``.
+
+    Example:
+        >>> import torch
+        >>> q = torch.tensor([[1.0, 0.0, 0.5], [0.0, 2.0, 0.0]])
+        >>> round(float(margin_loss(q, torch.tensor([0, 1]), 0.8)), 6)  # (0.5 + 0.8 - 1 + 0) / 2
+        0.15
+    """
+    m = torch.full_like(q, float(margin))
+    m.scatter_(1, demo_actions[:, None], 0.0)
+    return ((q + m).max(dim=1).values - q.gather(1, demo_actions[:, None])[:, 0]).mean()
 
 
 class DqnAgent:
@@ -113,6 +128,12 @@ class DqnAgent:
         self.steps = 0
         self.updates = 0
         self.env_kwargs: dict[str, Any] = {}
+        #: Demonstrations (DQfD, :mod:`tuner.drl.teacher`): kept apart from the replay, never
+        #: overwritten, part of every minibatch once set; ``None``: no teacher.
+        self.demos: ReplayBuffer | None = None
+        self._demo_nstep: deque[tuple[np.ndarray, int, float, np.ndarray, bool, np.ndarray]] = deque()
+        #: What the teacher did (set by :func:`tuner.drl.teacher.teach`; saved with the policy).
+        self.teacher: dict[str, Any] | None = None
 
     @classmethod
     def from_weights(cls, config: DrlConfig, spec: EnvSpec, state_dict: dict, *,
@@ -164,11 +185,7 @@ class DqnAgent:
         With ``n_step > 1`` the replay receives n-step transitions: the discounted sum of the
         next n rewards, bootstrapped from the state n steps on (fewer at an episode's end:
         call :meth:`end_episode` when one is truncated)."""
-        self._nstep.append((state, action, reward, next_state, done, next_mask))
-        if done:
-            self._flush(len(self._nstep))
-        elif len(self._nstep) >= self.config.n_step:
-            self._flush(1)
+        self._pend(self._nstep, self.replay, (state, action, reward, next_state, done, next_mask))
         self.steps += 1
         cfg = self.config
         loss = None
@@ -180,27 +197,68 @@ class DqnAgent:
 
     def end_episode(self) -> None:
         """Store the n-step transitions still pending at a truncated episode's end."""
-        self._flush(len(self._nstep))
+        self._flush(len(self._nstep), self._nstep, self.replay)
 
-    def _flush(self, count: int) -> None:
-        """Store the ``count`` oldest pending transitions as n-step ones (each summing the
-        rewards from it to the newest pending one)."""
+    def add_demonstration(self, state: np.ndarray, action: int, reward: float,
+                          next_state: np.ndarray, done: bool, next_mask: np.ndarray) -> None:
+        """Store a teacher's transition in :attr:`demos` (n-step, as :meth:`observe` does);
+        the agent's step count, schedule and networks are untouched. Call
+        :meth:`end_demonstration` when the teacher's episode is truncated."""
+        if self.demos is None:
+            raise RuntimeError("add_demonstration() before agent.demos is set: make a demo buffer")
+        self._pend(self._demo_nstep, self.demos,
+                   (state, action, reward, next_state, done, next_mask))
+
+    def end_demonstration(self) -> None:
+        """Store the demonstration's n-step transitions still pending at its episode's end."""
+        if self.demos is not None:
+            self._flush(len(self._demo_nstep), self._demo_nstep, self.demos)
+
+    def _pend(self, pending: deque, buffer: ReplayBuffer, item: tuple) -> None:
+        pending.append(item)
+        if item[4]:  # done
+            self._flush(len(pending), pending, buffer)
+        elif len(pending) >= self.config.n_step:
+            self._flush(1, pending, buffer)
+
+    def _flush(self, count: int, pending: deque, buffer: ReplayBuffer) -> None:
+        """Store the ``count`` oldest ``pending`` transitions in ``buffer`` as n-step ones (each
+        summing the rewards from it to the newest pending one)."""
         gamma = self.config.gamma
         for _ in range(count):
-            items = list(self._nstep)
+            items = list(pending)
             ret, disc = 0.0, 1.0
             for _s, _a, r, _s2, _d, _m in items:
                 ret += disc * r
                 disc *= gamma
             s0, a0 = items[0][0], items[0][1]
             _, _, _, s_last, done, m_last = items[-1]
-            self.replay.add(s0, a0, ret, s_last, done, m_last, discount=disc)
-            self._nstep.popleft()
+            buffer.add(s0, a0, ret, s_last, done, m_last, discount=disc)
+            pending.popleft()
 
-    def learn(self) -> float:
-        """One gradient step on a replayed minibatch; returns the loss."""
+    def _batch(self, demo_only: bool) -> tuple[Batch, int]:
+        """A minibatch and how many of its rows (the last ones) are demonstrations."""
         cfg = self.config
-        b = self.replay.sample(cfg.batch_size, self.rng)
+        k = 0
+        if self.demos is not None and len(self.demos):
+            k = cfg.batch_size if demo_only else cfg.demo_batch
+        if k == 0:
+            return self.replay.sample(cfg.batch_size, self.rng), 0
+        parts = [self.demos.sample(k, self.rng)]
+        if k < cfg.batch_size:
+            parts.insert(0, self.replay.sample(cfg.batch_size - k, self.rng))
+        return Batch(*(np.concatenate(cols) for cols in zip(*parts, strict=True))), k
+
+    def learn(self, *, demo_only: bool = False) -> float:
+        """One gradient step on a replayed minibatch; returns the loss.
+
+        With demonstrations (:attr:`demos`), ``demo_batch`` of the minibatch's rows are drawn
+        from them (all of it with ``demo_only``: pre-training), and the loss adds DQfD's
+        large-margin term on those rows, ``demo_weight * mean(max_a [Q(s, a) + margin * (a !=
+        a_E)] - Q(s, a_E))``: zero once the demonstrated action ``a_E`` beats every other by
+        ``demo_margin``. Without them the step is the plain (Double) DQN one."""
+        cfg = self.config
+        b, k = self._batch(demo_only)
         s = torch.from_numpy(b.states)
         a = torch.from_numpy(b.actions)
         r = torch.from_numpy(b.rewards)
@@ -216,11 +274,14 @@ class DqnAgent:
             else:
                 v_next = masked_max(q_next, m2)
             y = r + disc * (1.0 - done) * v_next
-        q = self.online(s).gather(1, a[:, None])[:, 0]
+        q_all = self.online(s)
+        q = q_all.gather(1, a[:, None])[:, 0]
         if cfg.loss == "huber":
             loss = nn.functional.smooth_l1_loss(q, y)
         else:
             loss = nn.functional.mse_loss(q, y)
+        if k:
+            loss = loss + cfg.demo_weight * margin_loss(q_all[-k:], a[-k:], cfg.demo_margin)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.max_grad_norm > 0:
@@ -228,6 +289,20 @@ class DqnAgent:
         self.optimizer.step()
         self.updates += 1
         return float(loss.detach())
+
+    def pretrain(self, steps: int) -> list[float]:
+        """``steps`` gradient steps on the demonstrations alone (the target network synced every
+        ``target_sync_every`` of them and at the end); the agent's env-step count is untouched.
+        Returns the losses."""
+        if self.demos is None or not len(self.demos):
+            raise RuntimeError("pretrain() without demonstrations: run the teacher first")
+        losses = []
+        for i in range(steps):
+            losses.append(self.learn(demo_only=True))
+            if (i + 1) % self.config.target_sync_every == 0:
+                self.sync_target()
+        self.sync_target()
+        return losses
 
     def sync_target(self) -> None:
         """Copy the online network into the target network (the paper's every-tau transfer)."""

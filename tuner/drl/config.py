@@ -86,6 +86,19 @@ class DrlConfig:
             tuner: gains backed off between decisions when the loop diverges.
         dueling: a dueling head (separate value and advantage streams over the third dense
             layer; off: the paper's four dense layers).
+        teacher_draws: training draws the teacher demonstrates on before the agent acts (0: no
+            teacher; :mod:`tuner.drl.teacher`). Per draw it holds every ``set`` action of the
+            action grid for ``teacher_probe_steps`` tracking windows, then records an episode
+            holding the best one: demonstrations kept apart from the replay, as in DQfD (Hester
+            et al. 2018). Needs ``actions="grid"``. Its env steps are counted apart from
+            ``env_steps`` (the policy file records both).
+        teacher_probe_steps: tracking windows each grid set is held for when the teacher ranks
+            them on a draw (no zero-setpoint turns).
+        pretrain_steps: gradient steps on the demonstrations alone before the agent acts.
+        demo_batch: demonstrations in every minibatch once the agent acts (of ``batch_size``).
+        demo_margin: the large-margin loss's margin: the demonstrated action's Q-value must
+            beat every other by this much (DQfD's supervised term).
+        demo_weight: weight of that margin loss beside the TD loss, on demonstrations only.
 
     Example:
         >>> DrlConfig(window=8).window
@@ -122,6 +135,12 @@ class DrlConfig:
     n_step: int = 1
     dueling: bool = False
     shield: bool = False
+    teacher_draws: int = 0
+    teacher_probe_steps: int = 8
+    pretrain_steps: int = 1000
+    demo_batch: int = 8
+    demo_margin: float = 0.8
+    demo_weight: float = 1.0
 
     def __post_init__(self) -> None:
         # JSON round trips give lists: store tuples so equality and hashing hold
@@ -178,6 +197,16 @@ class DrlConfig:
                 raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected one of "
                                  f"{', '.join(allowed)}")
         _int("n_step", self.n_step, 1, 100)
+        _int("teacher_draws", self.teacher_draws, 0)
+        _int("teacher_probe_steps", self.teacher_probe_steps, 1)
+        _int("pretrain_steps", self.pretrain_steps, 0)
+        _int("demo_batch", self.demo_batch, 1, self.batch_size)
+        _num("demo_margin", self.demo_margin, "a margin > 0", self.demo_margin > 0)
+        _num("demo_weight", self.demo_weight, "a weight >= 0", self.demo_weight >= 0)
+        if self.teacher_draws and self.actions != "grid":
+            raise ValueError(f"DrlConfig.teacher_draws = {self.teacher_draws!r} with actions = "
+                             f"{self.actions!r}: the teacher demonstrates grid sets; expected "
+                             "actions='grid' (or teacher_draws=0)")
 
     def epsilon(self, step: int) -> float:
         """Exploration probability after ``step`` env steps (linear, then flat at the end).
@@ -247,3 +276,12 @@ PRESETS["adaptive-final"] = replace(PRESETS["adaptive"], reward="final")
 #:   ``adaptive``'s 300 x 50 would be if no episode ended early. ``adaptive``'s episodes end
 #:   unstable often enough that its 300 take 9 000-10 000 steps (the shipped seeds: 8 996-9 954).
 PRESETS["adaptive-15k"] = replace(PRESETS["adaptive"], env_steps=15_000, episodes=100_000)
+#: * ``adaptive-teacher``: ``adaptive`` taught by :mod:`tuner.drl.teacher` first (DQfD): the best
+#:   held grid set on 16 training draws, probed for 8 windows each (16 x (48 x 8 + 50) = 6 944
+#:   env steps at most), 1 000 pre-training steps, 8 demonstrations in every minibatch; then
+#:   13 000 env steps of its own, so the two budgets add to at most 20 000. Exploration starts
+#:   at 0.2, not 1.0: the pre-trained policy is worth following (DQfD explores at 0.01). These
+#:   values were set before any result of the preset was seen.
+PRESETS["adaptive-teacher"] = replace(
+    PRESETS["adaptive"], env_steps=13_000, episodes=100_000, teacher_draws=16,
+    teacher_probe_steps=8, pretrain_steps=1000, demo_batch=8, epsilon_start=0.2)

@@ -65,7 +65,7 @@ FORMAT = "cathlab-drl-policy"
 FORMAT_VERSION = 1
 #: Metadata keys written by :func:`save_policy` itself (a caller cannot override them).
 RESERVED_KEYS = ("format", "format_version", "config", "env_spec", "observation", "actions",
-                 "versions", "seed", "env_kwargs")
+                 "versions", "seed", "env_kwargs", "teacher")
 
 
 def jsonable(obj: Any) -> Any:
@@ -150,6 +150,8 @@ def save_policy(agent: DqnAgent, path: str | Path, metadata: dict[str, Any] | No
         "versions": package_versions(),
         "seed": agent.seed,
         "env_kwargs": jsonable(agent.env_kwargs),
+        # what the teacher did (tuner.drl.teacher), None without one
+        "teacher": jsonable(agent.teacher),
     }
     payload = {
         "format": FORMAT,

@@ -67,6 +67,7 @@ from tuner.drl.agent import DqnAgent
 from tuner.drl.config import DrlConfig
 from tuner.drl.policy import Policy
 from tuner.drl.spec import EnvSpec
+from tuner.drl.teacher import grid_set_actions, teach
 
 #: ``callback(episode_index, episode_metrics, agent)``; returning ``False`` stops training.
 Callback = Callable[[int, dict, DqnAgent], "bool | None"]
@@ -101,9 +102,13 @@ def train(
     :func:`check_env`), or until it has taken ``config.env_steps`` env steps when that is set
     (the last episode cut at the budget, like a truncated one). ``agent`` continues a given
     agent (its replay, schedule and weights: fine-tuning) instead of a new one; its budget
-    counts from where it stands. Returns ``(agent, per-episode metrics)``."""
+    counts from where it stands. A new agent whose config has ``teacher_draws`` is taught
+    first (:func:`tuner.drl.teacher.teach`: demonstrations and pre-training, their env steps
+    in ``agent.teacher``, not in the budget); a given agent never is. Returns ``(agent,
+    per-episode metrics)``."""
     check_env(config, env)
     spec = EnvSpec.from_env(env)
+    teacher = agent is None and config.teacher_draws > 0
     if agent is None:
         agent = DqnAgent(config, spec, seed=seed)
     elif agent.spec.acting_diff(spec):
@@ -117,6 +122,11 @@ def train(
     bar = tqdm(total=min(config.episodes * config.steps, budget), disable=not progress,
                desc="train drl", unit="step", leave=False, dynamic_ncols=True)
     try:
+        if teacher:  # a new agent with a teacher: demonstrations and pre-training first
+            per_draw = len(grid_set_actions(config.actions)) * config.teacher_probe_steps
+            with tqdm(total=config.teacher_draws * (per_draw + config.steps), disable=not progress,
+                      desc="teacher", unit="step", leave=False, dynamic_ncols=True) as tbar:
+                teach(agent, env, seed=seed, progress=tbar)
         for ep in range(config.episodes):
             if agent.steps - start >= budget:
                 break

@@ -1,0 +1,204 @@
+"""The DQN's teacher (tuner/drl/teacher.py, DQfD) and the env's reset options it relies on."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from cathlab.scenario import load_scenario, resolve_scenario
+from cathlab.scenario.train import Draw
+from cathlab.training import from_scenario, make_env, train
+from tuner.actions import ACTION_SETS, GRID
+from tuner.drl import DrlConfig
+from tuner.drl.agent import DqnAgent, margin_loss
+from tuner.drl.config import PRESETS
+from tuner.drl.policy import load_policy, save_policy
+from tuner.drl.replay import ReplayBuffer
+from tuner.drl.spec import EnvSpec
+from tuner.drl.teacher import best_set, grid_set_actions, probe, teach
+
+#: The adaptive agent's network made small, a 4-step episode with one zero turn, a tiny teacher.
+TINY = dict(lstm_hidden=8, dense_units=(8, 8, 8), steps=4, zero_first=1, batch_size=8,
+            learning_starts=8, replay_capacity=64, teacher_draws=1, teacher_probe_steps=1,
+            pretrain_steps=5, demo_batch=2)
+
+
+def _adaptive(**kw):
+    cfg, env_kw = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS["adaptive"])
+    return replace(cfg, **kw), env_kw
+
+
+def _weights(agent) -> str:
+    return hashlib.sha256(b"".join(v.numpy().tobytes()
+                                   for v in agent.online.state_dict().values())).hexdigest()
+
+
+# -- the env's reset options -------------------------------------------------------------------
+def test_reset_with_a_draw_option_replays_that_draws_plant_and_link():
+    cfg, kw = _adaptive(steps=3, zero_first=1)
+    env = make_env(cfg, kw)
+    env.reset(seed=11)
+    d = env.last_draw
+    env.reset(seed=12)
+    assert env.last_draw != d  # another seed draws other conditions
+    other = (env.stack.scenario.plant, env.stack.scenario.network)
+    env.reset(seed=12, options={"draw": d})
+    assert env.last_draw == d
+    replayed = (env.stack.scenario.plant, env.stack.scenario.network)
+    env.reset(seed=11)
+    assert replayed == (env.stack.scenario.plant, env.stack.scenario.network) != other
+
+
+def test_reset_with_zero_first_option_tracks_at_once_in_that_episode_only():
+    cfg, kw = _adaptive(steps=3, zero_first=2)
+    env = make_env(cfg, kw)
+    env.reset(seed=5)
+    assert env.step(0)[4]["setpoint_mm"] == 0.0
+    env.reset(seed=5, options={"zero_first": 0})
+    assert env.step(0)[4]["setpoint_mm"] != 0.0
+    env.reset(seed=5)
+    assert env.step(0)[4]["setpoint_mm"] == 0.0 and env.zero_first == 2
+
+
+@pytest.mark.parametrize("options, match", [
+    ({"seed": 1}, r"reset options \['seed'\]: expected some of \['draw', 'zero_first'\]"),
+    ({"draw": {"mass": 1.0}}, "reset option draw = .*expected a cathlab.scenario.train.Draw"),
+    ({"zero_first": -1}, r"zero_first = -1: expected an integer >= 0"),
+    ([("draw", 1)], "expected a dict or None"),
+])
+def test_reset_options_reject_bad_values_in_one_line(options, match):
+    cfg, kw = _adaptive(steps=3, zero_first=1)
+    with pytest.raises(ValueError, match=match):
+        make_env(cfg, kw).reset(seed=0, options=options)
+
+
+def test_a_draw_option_needs_a_train_table():
+    cfg, kw = _adaptive(steps=3, zero_first=1)
+    env = make_env(cfg, kw)
+    env.reset(seed=0)
+    d = env.last_draw
+    assert isinstance(d, Draw)
+    with pytest.raises(ValueError, match=r"no \[train\] table"):
+        make_env(cfg, {**kw, "randomize": False}).reset(seed=0, options={"draw": d})
+
+
+# -- the margin loss and pre-training ------------------------------------------------------------
+def test_margin_loss_is_zero_only_once_the_demonstrated_action_leads_by_the_margin():
+    q = torch.tensor([[1.0, 0.0, 0.2], [1.0, 0.5, 0.0]])
+    assert float(margin_loss(q, torch.tensor([0, 0]), 0.5)) == 0.0  # leads by >= 0.5 on both
+    assert float(margin_loss(q, torch.tensor([0, 0]), 0.8)) == pytest.approx(0.15)  # row 1: 0.3
+    assert float(margin_loss(q, torch.tensor([2, 1]), 0.5)) == pytest.approx((1.3 + 1.0) / 2)
+
+
+def _spec(actions="grid", features="adaptive"):
+    return EnvSpec(1.0, (0.05, 10.0), 1.25, 0.1, 0.005, 0.005, 0.05, 0.8, 2.0, -250.0,
+                   features=features, actions=actions, reward_kind="log")
+
+
+@pytest.mark.parametrize("weight, learns", [(1.0, True), (0.0, False)])
+def test_pretraining_makes_the_demonstrated_action_greedy_in_each_context(weight, learns):
+    """Two contexts (the first feature +1 or -1) demonstrated with different grid sets, every
+    reward 0 so TD alone prefers nothing: the margin term makes each context's set greedy, and
+    without it (weight 0) the choice does not follow the context."""
+    cfg = DrlConfig(features="adaptive", actions="grid", reward="log", gain_bounds=(0.05, 10.0),
+                    window=2, lstm_hidden=16, dense_units=(16, 16, 16), batch_size=16,
+                    demo_batch=16, demo_weight=weight, learning_rate=3e-3, target_sync_every=50)
+    agent = DqnAgent(cfg, _spec(), seed=0)
+    agent.demos = ReplayBuffer(64, window=2, n_features=cfg.n_features, n_actions=cfg.n_actions)
+    sets = grid_set_actions("grid")
+    want = {+1.0: sets[3], -1.0: sets[40]}
+    rng = np.random.default_rng(0)
+    states = {}
+    for sign, action in want.items():
+        for _ in range(20):
+            s = rng.normal(0, 0.1, (2, cfg.n_features)).astype(np.float32)
+            s[:, 0] = sign
+            states[sign] = s
+            agent.add_demonstration(s, action, 0.0, s, False, np.ones(cfg.n_actions, bool))
+    agent.end_demonstration()
+    assert len(agent.demos) == 40 and agent.steps == 0
+    agent.pretrain(150)
+    assert agent.updates == 150 and agent.steps == 0
+    mask = np.ones(cfg.n_actions, bool)
+    got = {sign: agent.greedy(s, mask) for sign, s in states.items()}
+    assert (got == want) is learns, got
+
+
+def test_pretrain_without_demonstrations_says_so():
+    cfg = DrlConfig(features="adaptive", actions="grid", reward="log", gain_bounds=(0.05, 10.0))
+    agent = DqnAgent(cfg, _spec(), seed=0)
+    with pytest.raises(RuntimeError, match="run the teacher first"):
+        agent.pretrain(1)
+    with pytest.raises(RuntimeError, match="make a demo buffer"):
+        agent.add_demonstration(np.zeros((4, 15)), 0, 0.0, np.zeros((4, 15)), False,
+                                np.ones(cfg.n_actions, bool))
+
+
+# -- the teacher on the real env ----------------------------------------------------------------
+def test_the_teacher_demonstrates_the_best_held_set_and_counts_its_env_steps():
+    cfg, kw = _adaptive(**TINY)
+    env = make_env(cfg, kw)
+    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
+    info = teach(agent, env, seed=4)
+    (row,) = info["draws"]
+    # the same probes, one by one: the teacher's pick is the least error of the survivors
+    env.reset(seed=row["seed"])
+    draw = env.last_draw
+    assert draw.topology == row["topology"]
+    table = ACTION_SETS["grid"]
+    probes = {a: probe(env, draw, a, seed=row["seed"], steps=1) for a in grid_set_actions("grid")}
+    ok = {a: mm for a, (alive, mm, _) in probes.items() if alive}
+    best = min(ok, key=ok.get)
+    assert row["best"] == list(GRID[table[best][1]]) and row["best_mm"] == ok[best]
+    assert best_set(env, draw, grid_set_actions("grid"), seed=row["seed"], steps=1)[0] == best
+    # every demonstration commands that set; the agent itself has taken no step
+    n = len(agent.demos)
+    assert n == row["demo_steps"] > 0 and set(agent.demos.actions[:n].tolist()) == {best}
+    assert info["env_steps"] == sum(p[2] for p in probes.values()) + row["demo_steps"]
+    assert agent.steps == 0 and agent.updates == info["pretrain_steps"] == cfg.pretrain_steps
+
+
+def test_training_with_a_teacher_keeps_its_steps_apart_and_records_them(tmp_path):
+    """The env-step budget is the agent's own; the teacher's steps are recorded with the policy;
+    the same seed gives the same weights; a given agent (fine-tuning) is not taught again."""
+    cfg, kw = _adaptive(**TINY, env_steps=6, episodes=100)
+    a1, m1 = train(cfg, kw, seed=2, progress=False)
+    a2, _ = train(cfg, kw, seed=2, progress=False)
+    assert a1.steps == m1[-1]["env_steps"] == 6
+    assert a1.teacher["env_steps"] > 6 and len(a1.teacher["draws"]) == 1
+    assert _weights(a1) == _weights(a2)
+    path = save_policy(a1, tmp_path / "t.pt")
+    assert load_policy(path).metadata["teacher"] == a1.teacher
+    a3, _ = train(replace(cfg, env_steps=2), kw, seed=2, progress=False,
+                  agent=load_policy(path).to_agent(seed=2))
+    assert a3.teacher is None and a3.demos is None and a3.steps == cfg.epsilon_decay_steps + 2
+
+
+def test_training_without_a_teacher_records_none(tmp_path):
+    cfg, kw = _adaptive(**{**TINY, "teacher_draws": 0}, env_steps=4, episodes=100)
+    agent, _ = train(cfg, kw, seed=2, progress=False)
+    assert agent.teacher is None and agent.demos is None
+    assert load_policy(save_policy(agent, tmp_path / "n.pt")).metadata["teacher"] is None
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"teacher_draws": 2}, r"teacher_draws = 2 with actions = 'paper'.*expected actions='grid'"),
+    ({"demo_batch": 33}, r"demo_batch = 33: expected an integer \[1, 32\]"),
+    ({"demo_margin": 0.0}, r"demo_margin = 0.0: expected a margin > 0"),
+    ({"demo_weight": -1.0}, r"demo_weight = -1.0: expected a weight >= 0"),
+    ({"teacher_probe_steps": 0}, r"teacher_probe_steps = 0: expected an integer >= 1"),
+])
+def test_teacher_settings_are_validated(kw, match):
+    with pytest.raises(ValueError, match=match):
+        DrlConfig(**kw)
+
+
+def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps():
+    c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS["adaptive-teacher"])
+    teacher_max = c.teacher_draws * (len(grid_set_actions(c.actions)) * c.teacher_probe_steps
+                                     + c.steps)
+    assert c.env_steps + teacher_max <= 20_000

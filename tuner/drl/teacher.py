@@ -1,0 +1,151 @@
+"""A teacher for the DQN tuner: the best held grid set per training draw, demonstrated (DQfD).
+
+Why: the adaptive agent ranks its actions nearly the same on every draw (its Q-values follow
+the draw, its choice does not), while holding one grid set through a draw shows that the best
+set depends on it: kp 10 where the PID is on the slave, kp 0.8 where the loop crosses the
+network (``bench/drl_diagnostics.py panel``). The simulator can rank the sets on a draw; the
+deployed tuner cannot. So the ranking is a teacher's privileged information, used only in
+training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
+
+1. **Probe.** For each of ``config.teacher_draws`` training draws (the env's own ``[train]``
+   distribution, drawn from seeds of the agent's seed, disjoint from the training episodes'
+   stream), every ``set`` action of the grid is held for ``teacher_probe_steps`` tracking
+   windows on that draw (``reset(options={"draw": d, "zero_first": 0})``: the same plant, link
+   and setpoints for every set, no zero-setpoint turns). The best set is the surviving one with
+   the least mean final error; a draw on which none survives gives no demonstration.
+2. **Demonstrate.** An ordinary training episode on the draw (the env's start gains and zero
+   turns) in which the best set is commanded at every step; its n-step transitions go to
+   :attr:`DqnAgent.demos`, which the replay never overwrites.
+3. **Pre-train.** ``pretrain_steps`` gradient steps on the demonstrations alone, TD plus the
+   large-margin loss (:func:`tuner.drl.agent.margin_loss`); then the agent trains as usual
+   with ``demo_batch`` demonstrations in every minibatch.
+
+Every env step the teacher takes (probes and demonstrations) is counted in
+``agent.teacher["env_steps"]``, apart from the agent's own ``agent.steps``: a sample-efficiency
+claim must add both.
+
+The env needs the Gymnasium API, ``last_draw`` and the ``draw`` and ``zero_first`` reset options
+of :class:`cathlab.env.PidTuningEnv`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from tuner.actions import ACTION_SETS, GRID, SET
+from tuner.drl.agent import DqnAgent
+from tuner.drl.replay import ReplayBuffer
+
+
+def grid_set_actions(actions: str) -> list[int]:
+    """The indices of the ``set`` actions of an action set.
+
+    Example:
+        >>> a = grid_set_actions("grid")
+        >>> len(a), a[0] - 7          # after the 7 fine steps, one per grid set
+        (48, 0)
+        >>> grid_set_actions("paper")
+        []
+    """
+    return [i for i, (j, _) in enumerate(ACTION_SETS[actions]) if j == SET]
+
+
+def probe(env: Any, draw: Any, action: int, *, seed: int, steps: int) -> tuple[bool, float, int]:
+    """Hold ``action`` for ``steps`` tracking windows on ``draw``: ``(survived, mean final error
+    in mm, env steps taken)``."""
+    env.reset(seed=seed, options={"draw": draw, "zero_first": 0})
+    errors: list[float] = []
+    for t in range(steps):
+        _, _, terminated, truncated, info = env.step(action)
+        if terminated:
+            return False, math.inf, t + 1
+        errors.append(float(info["final_error_mm"]))
+        if truncated:
+            break
+    return True, float(np.mean(errors)), len(errors)
+
+
+def best_set(env: Any, draw: Any, actions: list[int], *, seed: int, steps: int,
+             ) -> tuple[int | None, float, int]:
+    """The surviving action of ``actions`` with the least mean final error held on ``draw``
+    (``None`` when none survives), its error, and the env steps the probes took."""
+    best, best_mm, used = None, math.inf, 0
+    for a in actions:
+        ok, mm, n = probe(env, draw, a, seed=seed, steps=steps)
+        used += n
+        if ok and mm < best_mm:
+            best, best_mm = a, mm
+    return best, best_mm, used
+
+
+def demonstrate(agent: DqnAgent, env: Any, action: int, *, seed: int, draw: Any) -> int:
+    """One training episode on ``draw`` commanding ``action`` at every step, stored as
+    demonstrations; returns its env steps."""
+    obs, info = env.reset(seed=seed, options={"draw": draw})
+    state = agent.new_state()
+    state.begin(obs, info["gains"])
+    steps = 0
+    for _ in range(agent.config.steps):
+        s, _ = state.stack(), state.mask()
+        obs, r, terminated, truncated, _ = env.step(action)
+        steps += 1
+        state.observe(action, obs)
+        agent.add_demonstration(s, action, float(r), state.stack(), terminated, state.mask())
+        if terminated or truncated:
+            break
+    agent.end_demonstration()
+    return steps
+
+
+def teacher_seeds(seed: int, count: int) -> list[int]:
+    """The episode seeds of the teacher's draws for an agent seeded ``seed``.
+
+    Example:
+        >>> teacher_seeds(0, 3) == teacher_seeds(0, 3), teacher_seeds(0, 2) == teacher_seeds(0, 3)[:2]
+        (True, True)
+        >>> len(set(teacher_seeds(0, 4)) & set(teacher_seeds(1, 4)))
+        0
+    """
+    state = np.random.SeedSequence(int(seed), spawn_key=(2,)).generate_state(count, np.uint64)
+    return [int(v % (2**31 - 1)) for v in state]
+
+
+def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict[str, Any]:
+    """Probe, demonstrate and pre-train (the module docstring) for ``agent.config``; sets and
+    returns ``agent.teacher``: per draw its topology, the best set and its error, and the env
+    steps and gradient steps the teacher took. ``progress`` (a tqdm bar or ``None``) is advanced
+    by env steps."""
+    cfg = agent.config
+    actions = grid_set_actions(cfg.actions)
+    if not actions:
+        raise ValueError(f"the teacher needs grid set actions; DrlConfig.actions = {cfg.actions!r}")
+    agent.demos = ReplayBuffer(max(1, cfg.teacher_draws * cfg.steps), window=cfg.window,
+                               n_features=cfg.n_features, n_actions=cfg.n_actions)
+    table = ACTION_SETS[cfg.actions]
+    rows, env_steps = [], 0
+    for s in teacher_seeds(agent.seed, cfg.teacher_draws):
+        env.reset(seed=s)  # draws the episode's plant and link; no step is taken
+        draw = env.last_draw
+        if draw is None:
+            raise ValueError("the teacher needs an env with a [train] table (env.last_draw is None)")
+        a, mm, used = best_set(env, draw, actions, seed=s, steps=cfg.teacher_probe_steps)
+        env_steps += used
+        row = {"seed": s, "topology": draw.topology, "best": None, "best_mm": None,
+               "demo_steps": 0}
+        if a is not None:
+            n = demonstrate(agent, env, a, seed=s, draw=draw)
+            env_steps += n
+            row.update(best=list(GRID[table[a][1]]), best_mm=mm, demo_steps=n)
+        else:
+            n = 0
+        rows.append(row)
+        if progress is not None:
+            progress.update(used + n)
+    losses = agent.pretrain(cfg.pretrain_steps) if len(agent.demos) else []
+    agent.teacher = {"draws": rows, "env_steps": env_steps, "demonstrations": len(agent.demos),
+                     "pretrain_steps": len(losses),
+                     "pretrain_loss_last": float(np.mean(losses[-50:])) if losses else None}
+    return agent.teacher
