@@ -22,7 +22,8 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
 * learned methods: one policy file per training seed (``drl``: ours; ``drl-final``: ours
   rewarded by the log of each window's final error; ``drl-15k``: ours with its budget counted
   in env steps; ``drl-teacher``: ours taught by the best held grid set per training draw first,
-  :mod:`tuner.drl.teacher`; ``drl-paper``: the paper's agent),
+  :mod:`tuner.drl.teacher`; ``drl-teacher-only``: the same runs stopped after the teacher's
+  pre-training, an ablation; ``drl-paper``: the paper's agent),
   evaluated as deployed (the live tuner in the tuner node).
 
 ``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
@@ -308,7 +309,8 @@ def benchmark(base: Any, out: Path, *, suite: str | Suite = "full", jobs: int = 
 #: Policy files per learned method: ``<prefix>-s<seed>.pt`` (the agent preset that made it,
 #: tuner/drl/config.py PRESETS) in the policies folder.
 POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": "adaptive-15k",
-                   "drl-teacher": "adaptive-teacher", "drl-paper": "paper"}
+                   "drl-teacher": "adaptive-teacher", "drl-teacher-only": "adaptive-teacher-only",
+                   "drl-paper": "paper"}
 
 
 def run_benchmark(*, suite: str = "full", out: Path = Path("results/benchmark"), jobs: int = 2,

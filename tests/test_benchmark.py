@@ -244,3 +244,17 @@ def test_transfer_command_writes_episodes_to_zn_per_seed_and_mode(tmp_path: Path
     assert cathlab_main(args) == 0
     assert (out / "transfer.csv").read_text() == before
     assert cathlab_main(["transfer", "--policies", str(tmp_path), "--out", str(out)]) == 2
+
+
+def test_policy_prefixes_that_share_a_start_find_only_their_own_files(tmp_path: Path):
+    """adaptive-s0.pt is drl's, adaptive-teacher-s0.pt drl-teacher's, adaptive-teacher-only-s0.pt
+    drl-teacher-only's: no method picks up another's files."""
+    from experiments.benchmark import POLICY_PREFIXES, find_policies
+
+    for prefix in POLICY_PREFIXES.values():
+        (tmp_path / f"{prefix}-s0.pt").write_bytes(b"")
+        (tmp_path / f"{prefix}-s3.pt").write_bytes(b"")
+    for method, prefix in POLICY_PREFIXES.items():
+        found = find_policies(tmp_path, prefix)
+        assert [(s, Path(p).name) for s, p in found] == [
+            (0, f"{prefix}-s0.pt"), (3, f"{prefix}-s3.pt")], method
