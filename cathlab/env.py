@@ -127,7 +127,6 @@ def default_scenario() -> Scenario:
     return load_scenario_data({"name": "env"})
 
 
-
 def _reset_options(options: dict | None) -> dict:
     """The validated ``reset`` options (see the module docstring)."""
     if options is None:
@@ -143,6 +142,7 @@ def _reset_options(options: dict | None) -> dict:
     if "zero_first" in options:
         _positive("zero_first", options["zero_first"], integer=True, allow_zero=True)
     return options
+
 
 class PidTuningEnv(gym.Env):
     """Tune the axial PID of the simulated slave, one tuning period per step.
@@ -349,14 +349,14 @@ class PidTuningEnv(gym.Env):
     # -- gymnasium API -----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None,
               ) -> tuple[np.ndarray, dict]:
+        opts = _reset_options(options)  # before anything changes: a refused reset leaves the env
+        if "draw" in opts and self.train is None:
+            raise ValueError("reset(options={'draw': ...}): this env has no [train] table to draw "
+                             "from (randomize=False or none in the scenario)")
         super().reset(seed=seed)
         episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         start = self._start_gains()
         sc = self.scenario
-        opts = _reset_options(options)
-        if "draw" in opts and self.train is None:
-            raise ValueError("reset(options={'draw': ...}): this env has no [train] table to draw "
-                             "from (randomize=False or none in the scenario)")
         if self.train is not None:  # this episode's plant, setpoint amplitude and network
             self.last_draw = d = opts["draw"] if "draw" in opts else self.train.draw(self.np_random)
             sc = apply_draw(sc, d)

@@ -71,9 +71,19 @@ def test_reset_with_zero_first_option_tracks_at_once_in_that_episode_only():
     ([("draw", 1)], "expected a dict or None"),
 ])
 def test_reset_options_reject_bad_values_in_one_line(options, match):
+    """A refused reset changes nothing: the episode under way goes on."""
     cfg, kw = _adaptive(steps=3, zero_first=1)
+    env = make_env(cfg, kw)
+    env.reset(seed=0)
+    first = env.step(0)[4]["setpoint_mm"]
     with pytest.raises(ValueError, match=match):
-        make_env(cfg, kw).reset(seed=0, options=options)
+        env.reset(seed=1, options=options)
+    assert first == 0.0 and env.step(0)[4]["setpoint_mm"] != 0.0  # turn 2 of seed 0's episode
+    env.reset()  # the next episode is the one it would have been: the RNG was not reseeded
+    same = make_env(cfg, kw)
+    same.reset(seed=0)
+    same.reset()
+    assert env.last_draw == same.last_draw
 
 
 def test_a_draw_option_needs_a_train_table():

@@ -73,7 +73,7 @@ def greedy_action(net: nn.Module, stack: np.ndarray, mask: np.ndarray) -> int:
 
 
 def margin_loss(q: torch.Tensor, demo_actions: torch.Tensor, margin: float) -> torch.Tensor:
-    """DQfD's supervised large-margin loss (Hester et al. 2018, Eq. 2), averaged over rows:
+    """DQfD's supervised large-margin loss (Hester et al. 2018), averaged over rows:
     ``max_a [Q(s, a) + margin * (a != a_E)] - Q(s, a_E)``.
 
     Example:

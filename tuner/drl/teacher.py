@@ -89,7 +89,7 @@ def demonstrate(agent: DqnAgent, env: Any, action: int, *, seed: int, draw: Any)
     state.begin(obs, info["gains"])
     steps = 0
     for _ in range(agent.config.steps):
-        s, _ = state.stack(), state.mask()
+        s = state.stack()
         obs, r, terminated, truncated, _ = env.step(action)
         steps += 1
         state.observe(action, obs)
@@ -135,12 +135,11 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
         env_steps += used
         row = {"seed": s, "topology": draw.topology, "best": None, "best_mm": None,
                "demo_steps": 0}
+        n = 0  # no survivor: no demonstration on this draw
         if a is not None:
             n = demonstrate(agent, env, a, seed=s, draw=draw)
             env_steps += n
             row.update(best=list(GRID[table[a][1]]), best_mm=mm, demo_steps=n)
-        else:
-            n = 0
         rows.append(row)
         if progress is not None:
             progress.update(used + n)
