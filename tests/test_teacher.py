@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import hashlib
+import re
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -212,3 +216,16 @@ def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps():
     teacher_max = c.teacher_draws * (len(grid_set_actions(c.actions)) * c.teacher_probe_steps
                                      + c.steps)
     assert c.env_steps + teacher_max <= 20_000
+
+
+def test_teacher_bench_quick_prints_its_ratio():
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, str(root / "bench" / "teacher.py"), "--quick"],
+                         check=True, capture_output=True, text=True, cwd=root, timeout=600).stdout
+    m = re.search(r"ratio teacher / env steps: ([0-9.]+)", out)
+    assert m and float(m.group(1)) > 0, out
+    assert re.search(r"1 draw\(s\), \d+ env steps, 20 pre-training steps", out), out
+    bad = subprocess.run([sys.executable, str(root / "bench" / "teacher.py"), "--draws", "0"],
+                         capture_output=True, text=True, cwd=root, timeout=60)
+    assert bad.returncode == 2 and "--draws 0: expected an integer >= 1" in bad.stderr
+    assert "Traceback" not in bad.stderr
