@@ -125,7 +125,7 @@ def test_train_on_a_tiny_budget_gives_finite_figures_without_warnings(tmp_path):
     meta = load_policy(out).metadata
     ev = meta["evaluation"]
     assert math.isfinite(ev["final_error_mm_mean"]) and math.isfinite(ev["final_error_mm_std"])
-    assert meta["training"] == {"episodes": 1, "steps": 3, "env_steps": 3}
+    assert meta["training"] == {"episodes": 1, "steps": 3, "env_steps": 3, "teacher_env_steps": 0}
     status, shown = on_terminal("train", "--episodes", "1", "--steps", "40", "--eval-episodes", "1",
                                 "--out", str(tmp_path / "t2.pt"), cwd=tmp_path)
     assert status == 0, shown
