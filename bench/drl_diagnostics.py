@@ -218,11 +218,12 @@ def preferences(policy: str, seeds: list[int]) -> dict:
 def panel(seeds: list[int], steps: int = 20) -> list[dict]:
     """Each grid set held (its ``set`` action every step) on each draw: survival and the mean
     final error of the tracking windows."""
-    from tuner.actions import ACTION_SETS, GRID, SET
+    from tuner.actions import ACTION_SETS, GRID
     from tuner.drl.config import PRESETS
+    from tuner.drl.teacher import grid_set_actions
 
     cfg = PRESETS["adaptive"]
-    sets = [i for i, (j, _) in enumerate(ACTION_SETS[cfg.actions]) if j == SET]
+    sets = grid_set_actions(cfg.actions)
     env = _env(cfg, steps)
     out = []
     for seed in seeds:

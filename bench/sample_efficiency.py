@@ -185,6 +185,19 @@ def run_job(job: tuple[str, int, dict]) -> dict[str, Any]:
     return out
 
 
+def random_steps_s(env: Any, n: int, *, seed: int) -> float:
+    """Wall time of ``n`` env steps with uniformly random discrete actions (a reset at each
+    episode's end): the reference the benches' ratios divide by."""
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        _, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
+        if term or trunc:
+            env.reset()
+    return time.perf_counter() - t0
+
+
 def timing(args: argparse.Namespace, n: int) -> tuple[float, float]:
     """(wall time of n raw env steps with random actions, of an n-step training run of ours)."""
     import torch
@@ -196,14 +209,7 @@ def timing(args: argparse.Namespace, n: int) -> tuple[float, float]:
     cfg, kw = from_scenario(_base(), _config("drl", args.steps))
     env = make_env(cfg, kw)
     DqnAgent(cfg, EnvSpec.from_env(env), seed=0)  # warm-up: first Adam imports torch._dynamo
-    rng = np.random.default_rng(0)
-    env.reset(seed=0)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        _, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
-        if term or trunc:
-            env.reset()
-    raw = time.perf_counter() - t0
+    raw = random_steps_s(env, n, seed=0)
     threads = torch.get_num_threads()
     t0 = time.perf_counter()
     train(cfg, kw, seed=0, episodes=math.ceil(n / args.steps), progress=False)

@@ -20,8 +20,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -30,6 +28,7 @@ def measure(draws: int, probe_steps: int, pretrain_steps: int, seed: int = 0) ->
     """Wall times of the teacher and of as many random env steps, and the ratio."""
     import torch
 
+    from bench.sample_efficiency import random_steps_s
     from cathlab.scenario import load_scenario, resolve_scenario
     from cathlab.training import from_scenario, make_env
     from tuner.drl.agent import DqnAgent
@@ -55,14 +54,7 @@ def measure(draws: int, probe_steps: int, pretrain_steps: int, seed: int = 0) ->
     finally:
         torch.set_num_threads(threads)
     n = info["env_steps"]
-    rng = np.random.default_rng(seed)
-    env.reset(seed=seed)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        _, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
-        if term or trunc:
-            env.reset()
-    t_raw = time.perf_counter() - t0
+    t_raw = random_steps_s(env, n, seed=seed)
     env.close()
     return {"env_steps": n, "teacher_s": t_teacher, "raw_s": t_raw, "pretrain_s": t_pretrain,
             "ratio": t_teacher / t_raw}
