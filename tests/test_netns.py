@@ -145,9 +145,13 @@ def test_packet_loss_on_tcp_and_udp_links_against_the_channel_model(tmp_path: Pa
     # UDP: a lost packet is a lost message; the latency of what arrives is the clean link's.
     assert 0.03 < udp.message_loss < 0.075, udp
     assert abs(udp_model.message_loss - udp.message_loss) <= 0.02, (udp_model, udp)
-    # within 20 % or 0.5 ms: at a ~1 ms p99 a few hundred us are the scheduling of the moment
-    # (1.28 vs 1.03 ms seen once under CPU steal, 12 % apart otherwise)
-    assert abs(udp_model.p99_ms - udp.p99_ms) <= max(0.2 * udp.p99_ms, 0.5), (udp_model, udp)
+    # The two UDP runs go side by side, yet each ~1 ms tail is its own processes' scheduling:
+    # 12 % apart on an idle machine, 1.28 vs 1.03 ms under CPU steal, and 2.02 vs
+    # 0.68 ms in one CI run (a 1.3 ms gap). What the check must catch is a loss that turns into
+    # delay, which on any retransmitting path is the RTO's scale (>= 200 ms, the TCP rows below);
+    # so the tails agree within 20 % or 10 ms, an order of magnitude under that scale.
+    assert abs(udp_model.p99_ms - udp.p99_ms) <= max(0.2 * udp.p99_ms, 10.0), (udp_model, udp)
+    assert max(udp_model.p99_ms, udp.p99_ms) < 50.0, (udp_model, udp)
     # TCP: (almost) nothing is lost; the loss became retransmission delay and head-of-line
     # blocking: a tail on the scale of the kernel's retransmission timeout (>= 200 ms), far above
     # the UDP link's. On an idle machine that is two orders of magnitude (215 vs ~1 ms); CI under
