@@ -23,7 +23,7 @@ from tuner.drl.config import PRESETS
 from tuner.drl.policy import load_policy, save_policy
 from tuner.drl.replay import ReplayBuffer
 from tuner.drl.spec import EnvSpec
-from tuner.drl.teacher import best_set, grid_set_actions, probe, teach
+from tuner.drl.teacher import best_set, demonstrate, grid_set_actions, probe, teach
 
 #: The adaptive agent's network made small, a 4-step episode with one zero turn, a tiny teacher.
 TINY = dict(lstm_hidden=8, dense_units=(8, 8, 8), steps=4, zero_first=1, batch_size=8,
@@ -176,6 +176,62 @@ def test_the_teacher_demonstrates_the_best_held_set_and_counts_its_env_steps():
     assert agent.steps == 0 and agent.updates == info["pretrain_steps"] == cfg.pretrain_steps
 
 
+@pytest.mark.parametrize("roll_in", [0, 1, 2])
+def test_a_dagger_roll_in_demonstrates_the_teachers_set_from_the_state_the_policy_reached(roll_in):
+    """The first ``roll_in`` turns are the policy's own (greedy, not stored); the demonstrations
+    start from the state those turns left, and every one commands the teacher's set."""
+    cfg, kw = _adaptive(**TINY)
+    env = make_env(cfg, kw)
+    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
+    agent.demos = ReplayBuffer(cfg.steps, window=cfg.window, n_features=cfg.n_features,
+                               n_actions=cfg.n_actions)
+    env.reset(seed=21)
+    draw = env.last_draw
+
+    def replay(actions):  # the stack after taking ``actions`` from the episode's reset
+        obs, info = env.reset(seed=21, options={"draw": draw})
+        state = agent.new_state()
+        state.begin(obs, info["gains"])
+        for a in actions:
+            obs = env.step(a)[0]
+            state.observe(a, obs)
+        return state
+
+    own = []  # the policy's greedy turns
+    for _ in range(roll_in):
+        st = replay(own)
+        own.append(agent.greedy(st.stack(), st.mask()))
+    teacher = next(a for a in grid_set_actions("grid") if a not in own[:1])  # not its own pick
+    n = demonstrate(agent, env, teacher, seed=21, draw=draw, roll_in=roll_in)
+    assert n == cfg.steps and len(agent.demos) == cfg.steps - roll_in  # (no early end here)
+    assert set(agent.demos.actions[:len(agent.demos)].tolist()) == {teacher}
+    assert np.array_equal(agent.demos.states[0], replay(own).stack())
+    if roll_in:  # not the state a demonstration from the first turn would start at
+        assert not np.array_equal(agent.demos.states[0], replay([]).stack())
+
+
+def test_teaching_with_dagger_adds_the_roll_in_demonstrations_and_counts_their_steps():
+    cfg, kw = _adaptive(**TINY, teacher_dagger_rounds=1, teacher_dagger_switch=2)
+    env = make_env(cfg, kw)
+    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
+    info = teach(agent, env, seed=4)
+    (row,) = info["draws"]
+    (rnd,) = info["dagger"]
+    env.reset(seed=row["seed"])
+    probes = sum(probe(env, env.last_draw, a, seed=row["seed"], steps=1)[2]
+                 for a in grid_set_actions("grid"))
+    assert info["env_steps"] == probes + row["demo_steps"] + rnd["env_steps"]
+    assert rnd["env_steps"] == 2 * cfg.steps  # roll-ins of 1 and 2 turns, whole episodes
+    assert len(agent.demos) == rnd["demonstrations"] == row["demo_steps"] + (cfg.steps - 1) + (
+        cfg.steps - 2)
+    best = grid_set_actions("grid")[[GRID[ACTION_SETS["grid"][a][1]] for a in
+                                     grid_set_actions("grid")].index(tuple(row["best"]))]
+    assert set(agent.demos.actions[:len(agent.demos)].tolist()) == {best}
+    assert agent.steps == 0 and agent.updates == info["pretrain_steps"] == 2 * cfg.pretrain_steps
+    plain = DqnAgent(replace(cfg, teacher_dagger_rounds=0), EnvSpec.from_env(env), seed=4)
+    assert "dagger" not in teach(plain, env, seed=4)  # the record of the plain teacher is as it was
+
+
 def test_training_with_a_teacher_keeps_its_steps_apart_and_records_them(tmp_path):
     """The env-step budget is the agent's own; the teacher's steps are recorded with the policy;
     the same seed gives the same weights; a given agent (fine-tuning) is not taught again."""
@@ -205,16 +261,20 @@ def test_training_without_a_teacher_records_none(tmp_path):
     ({"demo_margin": 0.0}, r"demo_margin = 0.0: expected a margin > 0"),
     ({"demo_weight": -1.0}, r"demo_weight = -1.0: expected a weight >= 0"),
     ({"teacher_probe_steps": 0}, r"teacher_probe_steps = 0: expected an integer >= 1"),
+    ({"teacher_dagger_rounds": -1}, r"teacher_dagger_rounds = -1: expected an integer >= 0"),
+    ({"teacher_dagger_switch": 0}, r"teacher_dagger_switch = 0: expected an integer >= 1"),
 ])
 def test_teacher_settings_are_validated(kw, match):
     with pytest.raises(ValueError, match=match):
         DrlConfig(**kw)
 
 
-def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps():
-    c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS["adaptive-teacher"])
+@pytest.mark.parametrize("preset", ["adaptive-teacher", "adaptive-dagger"])
+def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
+    c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS[preset])
+    episodes = 1 + c.teacher_dagger_rounds * c.teacher_dagger_switch  # per draw, at most
     teacher_max = c.teacher_draws * (len(grid_set_actions(c.actions)) * c.teacher_probe_steps
-                                     + c.steps)
+                                     + episodes * c.steps)
     assert c.env_steps + teacher_max <= 20_000
 
 

@@ -7,7 +7,7 @@ Modules: :mod:`~tuner.drl.config` (every hyper-parameter, paper defaults), :mod:
 :mod:`~tuner.drl.train` (training loop, evaluation, Fig. 4 curves), :mod:`~tuner.drl.policy`
 (atomic, validated policy files), :mod:`~tuner.drl.tuner` (``DrlTuner``, the live tuner),
 :mod:`~tuner.drl.teacher` (optional demonstrations of the best held grid set per training
-draw, DQfD-style; not in the paper).
+draw, DQfD-style, with optional DAgger-style aggregation; not in the paper).
 
 What the paper leaves open (Omisore et al., Sec. II-B, III-B/C/D), and the reading taken:
 

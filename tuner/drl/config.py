@@ -99,6 +99,13 @@ class DrlConfig:
         demo_margin: the large-margin loss's margin: the demonstrated action's Q-value must
             beat every other by this much (DQfD's supervised term).
         demo_weight: weight of that margin loss beside the TD loss, on demonstrations only.
+        teacher_dagger_rounds: rounds of DAgger-style aggregation after pre-training (0: none;
+            :func:`tuner.drl.teacher.teach`): on every taught draw the pre-trained policy acts
+            greedily for the first k tuning turns, k = 1 .. ``teacher_dagger_switch``, then the
+            teacher's set is commanded and recorded as a demonstration from the state the
+            policy reached; ``pretrain_steps`` more gradient steps follow each round.
+        teacher_dagger_switch: the last tuning turn at which a DAgger roll-in hands over to the
+            teacher (so ``teacher_dagger_switch`` roll-ins per draw and round).
 
     Example:
         >>> DrlConfig(window=8).window
@@ -141,6 +148,8 @@ class DrlConfig:
     demo_batch: int = 8
     demo_margin: float = 0.8
     demo_weight: float = 1.0
+    teacher_dagger_rounds: int = 0
+    teacher_dagger_switch: int = 3
 
     def __post_init__(self) -> None:
         # JSON round trips give lists: store tuples so equality and hashing hold
@@ -203,6 +212,8 @@ class DrlConfig:
         _int("demo_batch", self.demo_batch, 1, self.batch_size)
         _num("demo_margin", self.demo_margin, "a margin > 0", self.demo_margin > 0)
         _num("demo_weight", self.demo_weight, "a weight >= 0", self.demo_weight >= 0)
+        _int("teacher_dagger_rounds", self.teacher_dagger_rounds, 0)
+        _int("teacher_dagger_switch", self.teacher_dagger_switch, 1)
         if self.teacher_draws and self.actions != "grid":
             raise ValueError(f"DrlConfig.teacher_draws = {self.teacher_draws!r} with actions = "
                              f"{self.actions!r}: the teacher demonstrates grid sets; expected "
@@ -285,3 +296,14 @@ PRESETS["adaptive-15k"] = replace(PRESETS["adaptive"], env_steps=15_000, episode
 PRESETS["adaptive-teacher"] = replace(
     PRESETS["adaptive"], env_steps=13_000, episodes=100_000, teacher_draws=16,
     teacher_probe_steps=8, pretrain_steps=1000, demo_batch=8, epsilon_start=0.2)
+#: * ``adaptive-dagger``: ``adaptive-teacher`` with two rounds of DAgger-style aggregation
+#:   (Ross et al. 2011) after pre-training: the taught policy acts for the first 1, 2 or 3 turns
+#:   of each taught draw, then the teacher's set is demonstrated from where it left the loop
+#:   (at most 2 x 16 x 3 x 50 = 4 800 env steps more, 11 744 in all for the teacher), and
+#:   8 256 env steps of its own, so the two budgets add to at most 20 000. Why: the taught
+#:   policy meets states its demonstrations never show, its own first picks (adaptive-teacher
+#:   seed 0 on a 50 ms loop: kp 3, then kp 10 with the loop's latency in view, where every
+#:   demonstration on a loop draw already holds its kp 0.8 set). These values were set before
+#:   any of its results; the shipped policies are its teacher alone (``--env-steps 1``).
+PRESETS["adaptive-dagger"] = replace(PRESETS["adaptive-teacher"], env_steps=8_256,
+                                     teacher_dagger_rounds=2, teacher_dagger_switch=3)

@@ -19,6 +19,13 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
 3. **Pre-train.** ``pretrain_steps`` gradient steps on the demonstrations alone, TD plus the
    large-margin loss (:func:`tuner.drl.agent.margin_loss`); then the agent trains as usual
    with ``demo_batch`` demonstrations in every minibatch.
+4. **Aggregate (DAgger, Ross et al. 2011), optional.** For ``teacher_dagger_rounds`` rounds, on
+   every taught draw the pre-trained policy acts greedily for the first k turns (k = 1 ..
+   ``teacher_dagger_switch``), then the draw's best set is demonstrated from the state the
+   policy reached, and ``pretrain_steps`` more gradient steps follow. Why: the plain
+   demonstrations hold the best set from the first turn, so they never show a state the
+   policy's own first picks lead to (on a loop draw: kp 10 with the loop's latency in view),
+   and there the policy acts as it learned on the other draws.
 
 Every env step the teacher takes (probes and demonstrations) is counted in
 ``agent.teacher["env_steps"]``, apart from the agent's own ``agent.steps``: a sample-efficiency
@@ -81,19 +88,25 @@ def best_set(env: Any, draw: Any, actions: list[int], *, seed: int, steps: int,
     return best, best_mm, used
 
 
-def demonstrate(agent: DqnAgent, env: Any, action: int, *, seed: int, draw: Any) -> int:
+def demonstrate(agent: DqnAgent, env: Any, action: int, *, seed: int, draw: Any,
+                roll_in: int = 0) -> int:
     """One training episode on ``draw`` commanding ``action`` at every step, stored as
-    demonstrations; returns its env steps."""
+    demonstrations; returns its env steps. With ``roll_in = k`` the agent's greedy policy acts
+    for the first ``k`` steps (not stored) and ``action`` is demonstrated from the state it
+    reached (DAgger's states, the teacher's action); an episode that ends during the roll-in
+    stores nothing."""
     obs, info = env.reset(seed=seed, options={"draw": draw})
     state = agent.new_state()
     state.begin(obs, info["gains"])
     steps = 0
-    for _ in range(agent.config.steps):
+    for t in range(agent.config.steps):
         s = state.stack()
-        obs, r, terminated, truncated, _ = env.step(action)
+        a = agent.greedy(s, state.mask()) if t < roll_in else action
+        obs, r, terminated, truncated, _ = env.step(a)
         steps += 1
-        state.observe(action, obs)
-        agent.add_demonstration(s, action, float(r), state.stack(), terminated, state.mask())
+        state.observe(a, obs)
+        if t >= roll_in:
+            agent.add_demonstration(s, a, float(r), state.stack(), terminated, state.mask())
         if terminated or truncated:
             break
     agent.end_demonstration()
@@ -122,10 +135,12 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
     actions = grid_set_actions(cfg.actions)
     if not actions:
         raise ValueError(f"the teacher needs grid set actions; DrlConfig.actions = {cfg.actions!r}")
-    agent.demos = ReplayBuffer(max(1, cfg.teacher_draws * cfg.steps), window=cfg.window,
+    roll_ins = list(range(1, min(cfg.teacher_dagger_switch, cfg.steps - 1) + 1))
+    episodes = 1 + cfg.teacher_dagger_rounds * len(roll_ins)  # demonstrations per draw at most
+    agent.demos = ReplayBuffer(max(1, cfg.teacher_draws * cfg.steps * episodes), window=cfg.window,
                                n_features=cfg.n_features, n_actions=cfg.n_actions)
     table = ACTION_SETS[cfg.actions]
-    rows, env_steps = [], 0
+    rows, labels, env_steps = [], [], 0
     for s in teacher_seeds(agent.seed, cfg.teacher_draws):
         env.reset(seed=s)  # draws the episode's plant and link; no step is taken
         draw = env.last_draw
@@ -141,10 +156,27 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
             env_steps += n
             row.update(best=list(GRID[table[a][1]]), best_mm=mm, demo_steps=n)
         rows.append(row)
+        labels.append((draw, a))
         if progress is not None:
             progress.update(used + n)
     losses = agent.pretrain(cfg.pretrain_steps) if len(agent.demos) else []
+    taught = [(r["seed"], d, a) for r, (d, a) in zip(rows, labels, strict=True)
+             if a is not None]
+    dagger = []
+    for _ in range(cfg.teacher_dagger_rounds if taught else 0):  # DAgger (module docstring, 4.)
+        used = 0
+        for s, draw, a in taught:
+            for k in roll_ins:
+                n = demonstrate(agent, env, a, seed=s, draw=draw, roll_in=k)
+                used += n
+                if progress is not None:
+                    progress.update(n)
+        env_steps += used
+        losses += agent.pretrain(cfg.pretrain_steps)
+        dagger.append({"env_steps": used, "demonstrations": len(agent.demos)})
     agent.teacher = {"draws": rows, "env_steps": env_steps, "demonstrations": len(agent.demos),
                      "pretrain_steps": len(losses),
                      "pretrain_loss_last": float(np.mean(losses[-50:])) if losses else None}
+    if cfg.teacher_dagger_rounds:
+        agent.teacher["dagger"] = dagger
     return agent.teacher

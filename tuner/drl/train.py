@@ -124,7 +124,9 @@ def train(
     try:
         if teacher:  # a new agent with a teacher: demonstrations and pre-training first
             per_draw = len(grid_set_actions(config.actions)) * config.teacher_probe_steps
-            with tqdm(total=config.teacher_draws * (per_draw + config.steps), disable=not progress,
+            episodes = 1 + config.teacher_dagger_rounds * config.teacher_dagger_switch
+            with tqdm(total=config.teacher_draws * (per_draw + episodes * config.steps),
+                      disable=not progress,
                       desc="teacher", unit="step", leave=False, dynamic_ncols=True) as tbar:
                 teach(agent, env, seed=seed, progress=tbar)
         for ep in range(config.episodes):
