@@ -7,7 +7,11 @@ what the rest costs: ``ratio = teacher wall time / wall time of as many random e
 same env``. 1.0 would mean the probes, demonstrations and pre-training cost no more than the
 env steps themselves. Goal: <= 1.5 with the preset's 1,000 pre-training steps.
 
-    python bench/teacher.py [--draws 2] [--probe-steps 8] [--pretrain-steps 1000] [--quick]
+    python bench/teacher.py [--draws 2] [--probe-steps 8] [--pretrain-steps 1000]
+                            [--dagger-rounds 0] [--quick]
+
+``--dagger-rounds 2`` measures the ``adaptive-dagger`` preset's teacher (its roll-ins are env
+steps too, and each round adds the pre-training steps once more).
 
 Figures quoted in the README: one run, 2 draws.
 """
@@ -24,7 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def measure(draws: int, probe_steps: int, pretrain_steps: int, seed: int = 0) -> dict:
+def measure(draws: int, probe_steps: int, pretrain_steps: int, seed: int = 0,
+            dagger_rounds: int = 0) -> dict:
     """Wall times of the teacher and of as many random env steps, and the ratio."""
     import torch
 
@@ -38,7 +43,7 @@ def measure(draws: int, probe_steps: int, pretrain_steps: int, seed: int = 0) ->
 
     cfg, kw = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS["adaptive-teacher"])
     cfg = replace(cfg, teacher_draws=draws, teacher_probe_steps=probe_steps,
-                  pretrain_steps=pretrain_steps)
+                  pretrain_steps=pretrain_steps, teacher_dagger_rounds=dagger_rounds)
     env = make_env(cfg, kw)
     threads = torch.get_num_threads()
     torch.set_num_threads(cfg.torch_threads)
@@ -65,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--draws", type=int, default=2)
     ap.add_argument("--probe-steps", type=int, default=8)
     ap.add_argument("--pretrain-steps", type=int, default=1000)
+    ap.add_argument("--dagger-rounds", type=int, default=0,
+                    help="DAgger rounds after pre-training (the adaptive-dagger preset: 2)")
     ap.add_argument("--quick", action="store_true", help="tiny smoke run: 1 draw, 1-window "
                     "probes, 20 pre-training steps")
     args = ap.parse_args(argv)
@@ -73,11 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("draws", "probe_steps"):
         if getattr(args, name) < 1:
             ap.error(f"--{name.replace('_', '-')} {getattr(args, name)}: expected an integer >= 1")
-    if args.pretrain_steps < 0:
-        ap.error(f"--pretrain-steps {args.pretrain_steps}: expected an integer >= 0")
-    r = measure(args.draws, args.probe_steps, args.pretrain_steps)
+    for name in ("pretrain_steps", "dagger_rounds"):
+        if getattr(args, name) < 0:
+            ap.error(f"--{name.replace('_', '-')} {getattr(args, name)}: expected an integer >= 0")
+    r = measure(args.draws, args.probe_steps, args.pretrain_steps,
+                dagger_rounds=args.dagger_rounds)
     print(f"teacher: {args.draws} draw(s), {r['env_steps']} env steps, {args.pretrain_steps} "
-          f"pre-training steps: {r['teacher_s']:.1f} s (pre-training alone {r['pretrain_s']:.1f} s)")
+          f"pre-training steps x {1 + args.dagger_rounds} ({args.dagger_rounds} DAgger rounds): "
+          f"{r['teacher_s']:.1f} s (pre-training alone {r['pretrain_s']:.1f} s)")
     print(f"the same number of random env steps: {r['raw_s']:.1f} s")
     print(f"ratio teacher / env steps: {r['ratio']:.2f} (goal <= 1.5)")
     return 0

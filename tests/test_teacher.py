@@ -284,8 +284,11 @@ def test_teacher_bench_quick_prints_its_ratio():
                          check=True, capture_output=True, text=True, cwd=root, timeout=600).stdout
     m = re.search(r"ratio teacher / env steps: ([0-9.]+)", out)
     assert m and float(m.group(1)) > 0, out
-    assert re.search(r"1 draw\(s\), \d+ env steps, 20 pre-training steps", out), out
+    assert re.search(r"1 draw\(s\), \d+ env steps, 20 pre-training steps x 1 \(0 DAgger", out), out
     bad = subprocess.run([sys.executable, str(root / "bench" / "teacher.py"), "--draws", "0"],
                          capture_output=True, text=True, cwd=root, timeout=60)
     assert bad.returncode == 2 and "--draws 0: expected an integer >= 1" in bad.stderr
     assert "Traceback" not in bad.stderr
+    bad = subprocess.run([sys.executable, str(root / "bench" / "teacher.py"), "--dagger-rounds", "-1"],
+                         capture_output=True, text=True, cwd=root, timeout=60)
+    assert bad.returncode == 2 and "--dagger-rounds -1: expected an integer >= 0" in bad.stderr
