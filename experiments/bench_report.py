@@ -410,9 +410,11 @@ def profiles_png(rows: list[dict[str, Any]], path: Path) -> Path:
     if score:
         with _global_rng(0):
             dist, cis = rly.create_performance_profile(score, taus)
-        for m in score:
-            ax.plot(taus, dist[m], label=m)
-            ax.fill_between(taus, cis[m][0], cis[m][1], alpha=0.15)
+        colors = plt.get_cmap("tab10").colors  # ten colours, then the next line style
+        for i, m in enumerate(score):
+            c, ls = colors[i % 10], ("-", "--", ":")[i // 10 % 3]
+            ax.plot(taus, dist[m], label=m, color=c, linestyle=ls)
+            ax.fill_between(taus, cis[m][0], cis[m][1], alpha=0.15, color=c)
     ax.set(xlabel="tau: oracle's error / the method's (1 = the best fixed PID)",
            ylabel="fraction of runs with score > tau", title="Performance profiles (all conditions)")
     ax.grid(alpha=0.3)
