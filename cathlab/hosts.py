@@ -68,6 +68,21 @@ def unavailable() -> str | None:
     return None
 
 
+def iptables_missing() -> str | None:
+    """Why kernel packet loss (:meth:`Hosts.set_loss`, iptables' ``statistic`` match) cannot be
+    used here (``None`` if it can): the hosts themselves work without it.
+
+    Example:
+        >>> iptables_missing() is None or "iptables" in iptables_missing()
+        True
+    """
+    if unavailable() is not None:
+        return unavailable()
+    if shutil.which("iptables") is None:
+        return "no `iptables` command (kernel packet loss needs it: apt-get install iptables)"
+    return None
+
+
 def netem_missing() -> str | None:
     """Why ``tc ... netem`` cannot be used here (``None`` if it can): probed on a namespace's
     loopback, so the machine's own interfaces are never touched."""

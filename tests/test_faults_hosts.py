@@ -14,7 +14,7 @@ import fault_cases as fc
 import pytest
 from fault_report import REPORT, show
 
-from cathlab.hosts import unavailable
+from cathlab.hosts import iptables_missing, unavailable
 
 WHY = unavailable()
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(WHY is not None, reason=WHY or "")]
@@ -30,8 +30,13 @@ CASES = {
 }
 
 
+NO_IPTABLES = iptables_missing()
+
+
 @pytest.mark.parametrize("name", list(CASES))
 def test_the_slave_passes_every_criterion_on_real_links(fault_run, name):
+    if name.startswith("kernel_loss") and NO_IPTABLES:
+        pytest.skip(NO_IPTABLES)
     row = CASES[name](fault_run)
     REPORT.append(row)
     print("\n" + show(row))

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from cathlab.hosts import Hosts, cathlab_argv, netem_missing, unavailable
+from cathlab.hosts import Hosts, cathlab_argv, iptables_missing, netem_missing, unavailable
 
 WHY = unavailable()
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(WHY is not None, reason=WHY or "")]
@@ -90,6 +90,10 @@ def _transfer(h: Hosts, kind: str, n: int) -> list[str]:
     return out.decode().split()
 
 
+NO_IPTABLES = iptables_missing()
+
+
+@pytest.mark.skipif(NO_IPTABLES is not None, reason=NO_IPTABLES or "")
 def test_kernel_loss_bandwidth_and_cuts_on_a_link() -> None:
     with Hosts(["slave"]) as h:
         # Loss: iptables' statistic match drops that fraction of what the host receives.
@@ -128,6 +132,7 @@ def test_kernel_delay_with_netem() -> None:
         assert rtt > 0.045, rtt  # 25 ms each way
 
 
+@pytest.mark.skipif(NO_IPTABLES is not None, reason=NO_IPTABLES or "")
 def test_packet_loss_on_tcp_and_udp_links_against_the_channel_model(tmp_path: Path) -> None:
     """The table of docs/NETWORK.md: kernel loss of 5 % of packets on the slave's link."""
     from experiments.links import compare as compare_links
