@@ -76,8 +76,9 @@ def iptables_missing() -> str | None:
         >>> iptables_missing() is None or "iptables" in iptables_missing()
         True
     """
-    if unavailable() is not None:
-        return unavailable()
+    why = unavailable()
+    if why is not None:
+        return why
     if shutil.which("iptables") is None:
         return "no `iptables` command (kernel packet loss needs it: apt-get install iptables)"
     return None
@@ -86,8 +87,9 @@ def iptables_missing() -> str | None:
 def netem_missing() -> str | None:
     """Why ``tc ... netem`` cannot be used here (``None`` if it can): probed on a namespace's
     loopback, so the machine's own interfaces are never touched."""
-    if unavailable() is not None:
-        return unavailable()
+    why = unavailable()
+    if why is not None:
+        return why
     name = f"clprobe-{uuid.uuid4().hex[:8]}"
     _run(["ip", "netns", "add", name])
     try:

@@ -126,6 +126,28 @@ def teacher_seeds(seed: int, count: int) -> list[int]:
     return [int(v % (2**31 - 1)) for v in state]
 
 
+def roll_ins(config: Any) -> list[int]:
+    """The DAgger roll-in lengths of one draw and round: 1 .. ``teacher_dagger_switch`` turns,
+    each shorter than an episode."""
+    return list(range(1, min(config.teacher_dagger_switch, config.steps - 1) + 1))
+
+
+def max_env_steps(config: Any) -> int:
+    """The most env steps :func:`teach` can take for ``config`` (unstable probes and episodes end
+    early, so it usually takes fewer): per draw, every grid set probed, then one demonstration
+    episode plus one per roll-in and DAgger round.
+
+    Example:
+        >>> from tuner.drl.config import DrlConfig
+        >>> cfg = DrlConfig(actions="grid", steps=50, teacher_draws=16, teacher_probe_steps=8)
+        >>> max_env_steps(cfg), max_env_steps(DrlConfig(**{**cfg.to_dict(), "teacher_dagger_rounds": 2}))
+        (6944, 11744)
+    """
+    episodes = 1 + config.teacher_dagger_rounds * len(roll_ins(config))
+    probes = len(grid_set_actions(config.actions)) * config.teacher_probe_steps
+    return config.teacher_draws * (probes + episodes * config.steps)
+
+
 def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict[str, Any]:
     """Probe, demonstrate and pre-train (the module docstring) for ``agent.config``; sets and
     returns ``agent.teacher``: per draw its topology, the best set and its error, and the env
@@ -135,12 +157,12 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
     actions = grid_set_actions(cfg.actions)
     if not actions:
         raise ValueError(f"the teacher needs grid set actions; DrlConfig.actions = {cfg.actions!r}")
-    roll_ins = list(range(1, min(cfg.teacher_dagger_switch, cfg.steps - 1) + 1))
-    episodes = 1 + cfg.teacher_dagger_rounds * len(roll_ins)  # demonstrations per draw at most
+    turns = roll_ins(cfg)
+    episodes = 1 + cfg.teacher_dagger_rounds * len(turns)  # demonstrations per draw at most
     agent.demos = ReplayBuffer(max(1, cfg.teacher_draws * cfg.steps * episodes), window=cfg.window,
                                n_features=cfg.n_features, n_actions=cfg.n_actions)
     table = ACTION_SETS[cfg.actions]
-    rows, labels, env_steps = [], [], 0
+    rows, taught, env_steps = [], [], 0
     for s in teacher_seeds(agent.seed, cfg.teacher_draws):
         env.reset(seed=s)  # draws the episode's plant and link; no step is taken
         draw = env.last_draw
@@ -155,18 +177,16 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
             n = demonstrate(agent, env, a, seed=s, draw=draw)
             env_steps += n
             row.update(best=list(GRID[table[a][1]]), best_mm=mm, demo_steps=n)
+            taught.append((s, draw, a))
         rows.append(row)
-        labels.append((draw, a))
         if progress is not None:
             progress.update(used + n)
     losses = agent.pretrain(cfg.pretrain_steps) if len(agent.demos) else []
-    taught = [(r["seed"], d, a) for r, (d, a) in zip(rows, labels, strict=True)
-             if a is not None]
     dagger = []
     for _ in range(cfg.teacher_dagger_rounds if taught else 0):  # DAgger (module docstring, 4.)
         used = 0
         for s, draw, a in taught:
-            for k in roll_ins:
+            for k in turns:
                 n = demonstrate(agent, env, a, seed=s, draw=draw, roll_in=k)
                 used += n
                 if progress is not None:

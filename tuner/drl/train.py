@@ -67,7 +67,7 @@ from tuner.drl.agent import DqnAgent
 from tuner.drl.config import DrlConfig
 from tuner.drl.policy import Policy
 from tuner.drl.spec import EnvSpec
-from tuner.drl.teacher import grid_set_actions, teach
+from tuner.drl.teacher import max_env_steps, teach
 
 #: ``callback(episode_index, episode_metrics, agent)``; returning ``False`` stops training.
 Callback = Callable[[int, dict, DqnAgent], "bool | None"]
@@ -123,10 +123,7 @@ def train(
                desc="train drl", unit="step", leave=False, dynamic_ncols=True)
     try:
         if teacher:  # a new agent with a teacher: demonstrations and pre-training first
-            per_draw = len(grid_set_actions(config.actions)) * config.teacher_probe_steps
-            episodes = 1 + config.teacher_dagger_rounds * config.teacher_dagger_switch
-            with tqdm(total=config.teacher_draws * (per_draw + episodes * config.steps),
-                      disable=not progress,
+            with tqdm(total=max_env_steps(config), disable=not progress,
                       desc="teacher", unit="step", leave=False, dynamic_ncols=True) as tbar:
                 teach(agent, env, seed=seed, progress=tbar)
         for ep in range(config.episodes):
