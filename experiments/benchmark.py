@@ -24,7 +24,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   in env steps; ``drl-teacher``: ours taught by the best held grid set per training draw first,
   :mod:`tuner.drl.teacher`; ``drl-teacher-only``: the same runs stopped after the teacher's
   pre-training, an ablation; ``drl-dagger-only``: the teacher with DAgger's aggregation
-  (preset ``adaptive-dagger``), stopped after it; ``drl-paper``: the paper's agent),
+  (preset ``adaptive-dagger``), stopped after it; ``drl-robust-only``: the teacher with labels
+  that also hold on each draw's frictionless twin (preset ``adaptive-robust``), stopped after
+  it; ``drl-paper``: the paper's agent),
   evaluated as deployed (the live tuner in the tuner node).
 
 ``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
@@ -312,6 +314,7 @@ def benchmark(base: Any, out: Path, *, suite: str | Suite = "full", jobs: int = 
 POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": "adaptive-15k",
                    "drl-teacher": "adaptive-teacher", "drl-teacher-only": "adaptive-teacher-only",
                    "drl-dagger-only": "adaptive-dagger-only",
+                   "drl-robust-only": "adaptive-robust-only",
                    "drl-paper": "paper"}
 
 

@@ -23,7 +23,16 @@ from tuner.drl.config import PRESETS
 from tuner.drl.policy import load_policy, save_policy
 from tuner.drl.replay import ReplayBuffer
 from tuner.drl.spec import EnvSpec
-from tuner.drl.teacher import best_set, demonstrate, grid_set_actions, probe, teach
+from tuner.drl.teacher import (
+    best_set,
+    demonstrate,
+    grid_set_actions,
+    probe,
+    ranked_sets,
+    robust_set,
+    teach,
+    twin,
+)
 
 #: The adaptive agent's network made small, a 4-step episode with one zero turn, a tiny teacher.
 TINY = dict(lstm_hidden=8, dense_units=(8, 8, 8), steps=4, zero_first=1, batch_size=8,
@@ -232,6 +241,55 @@ def test_teaching_with_dagger_adds_the_roll_in_demonstrations_and_counts_their_s
     assert "dagger" not in teach(plain, env, seed=4)  # the record of the plain teacher is as it was
 
 
+def test_robust_labels_are_the_best_sets_that_also_hold_on_the_frictionless_twin():
+    """The label is, of the draw's best candidates, the least worse-of-draw-and-twin error,
+    the twin being the draw without friction; the twin probes are counted."""
+    cfg, kw = _adaptive(**TINY, teacher_twin_steps=3, teacher_twin_candidates=4)
+    env = make_env(cfg, kw)
+    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
+    info = teach(agent, env, seed=4)
+    (row,) = info["draws"]
+    env.reset(seed=row["seed"])
+    draw = env.last_draw
+    assert draw.frictionloss_n > 0.01 and twin(draw).frictionloss_n == 0.0
+    table = ACTION_SETS["grid"]
+    ranked, used = ranked_sets(env, draw, grid_set_actions("grid"), seed=row["seed"], steps=1)
+    held = {a: probe(env, replace(draw, frictionloss_n=0.0), a, seed=row["seed"], steps=3)
+            for _, a in ranked[:4]}
+    on_draw = {a: probe(env, draw, a, seed=row["seed"], steps=3)[1] for a in held}
+    assert any(abs(held[a][1] - on_draw[a]) > 1e-6 for a in held)  # friction shows in 3 windows
+    score = {a: max(mm, held[a][1]) if held[a][0] else float("inf") for mm, a in ranked[:4]}
+    label = min(score, key=score.get)  # (ties: the first; min keeps the first)
+    assert row["best"] == list(GRID[table[label][1]]) and row["twin_mm"] == held[label][1]
+    assert row["plain_best"] == list(GRID[table[ranked[0][1]][1]])
+    assert row["best_mm"] == dict((a, mm) for mm, a in ranked)[label]
+    assert robust_set(env, draw, ranked, seed=row["seed"], steps=3, candidates=4)[0] == label
+    assert info["env_steps"] == used + sum(h[2] for h in held.values()) + row["demo_steps"]
+    plain = teach(DqnAgent(replace(cfg, teacher_twin_steps=0), EnvSpec.from_env(env), seed=4),
+                  env, seed=4)
+    assert plain["draws"][0]["best"] == row["plain_best"] and "twin_mm" not in plain["draws"][0]
+
+
+def test_a_label_that_diverges_on_the_twin_is_never_chosen():
+    """A candidate ranked first on the draw but unstable on the twin loses to one that holds,
+    and a draw whose candidates all diverge on the twin has no label."""
+    cfg, kw = _adaptive(**TINY)
+    env = make_env(cfg, kw)
+    env.reset(seed=21)
+    draw = env.last_draw
+    acts = grid_set_actions("grid")
+    held = {a: probe(env, twin(draw), a, seed=21, steps=8) for a in acts}
+    dead = [a for a in acts if not held[a][0]]
+    alive = [a for a in acts if held[a][0]]
+    assert dead and alive, "this draw needs sets that diverge and sets that hold in 8 windows"
+    ranked = [(0.0, dead[0]), (1.0, alive[0])]  # the diverging set ranked first on the draw
+    a, mm, twin_mm, used = robust_set(env, draw, ranked, seed=21, steps=8, candidates=2)
+    assert (a, mm, twin_mm) == (alive[0], 1.0, held[alive[0]][1])
+    assert used == held[dead[0]][2] + held[alive[0]][2]
+    assert robust_set(env, draw, ranked[:1], seed=21, steps=8, candidates=2)[0] is None
+    assert robust_set(env, draw, ranked, seed=21, steps=8, candidates=1)[0] is None
+
+
 def test_training_with_a_teacher_keeps_its_steps_apart_and_records_them(tmp_path):
     """The env-step budget is the agent's own; the teacher's steps are recorded with the policy;
     the same seed gives the same weights; a given agent (fine-tuning) is not taught again."""
@@ -263,18 +321,21 @@ def test_training_without_a_teacher_records_none(tmp_path):
     ({"teacher_probe_steps": 0}, r"teacher_probe_steps = 0: expected an integer >= 1"),
     ({"teacher_dagger_rounds": -1}, r"teacher_dagger_rounds = -1: expected an integer >= 0"),
     ({"teacher_dagger_switch": 0}, r"teacher_dagger_switch = 0: expected an integer >= 1"),
+    ({"teacher_twin_steps": -1}, r"teacher_twin_steps = -1: expected an integer >= 0"),
+    ({"teacher_twin_candidates": 0}, r"teacher_twin_candidates = 0: expected an integer >= 1"),
 ])
 def test_teacher_settings_are_validated(kw, match):
     with pytest.raises(ValueError, match=match):
         DrlConfig(**kw)
 
 
-@pytest.mark.parametrize("preset", ["adaptive-teacher", "adaptive-dagger"])
+@pytest.mark.parametrize("preset", ["adaptive-teacher", "adaptive-dagger", "adaptive-robust"])
 def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
     c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS[preset])
     episodes = 1 + c.teacher_dagger_rounds * c.teacher_dagger_switch  # per draw, at most
+    twin_probes = c.teacher_twin_candidates * c.teacher_twin_steps
     teacher_max = c.teacher_draws * (len(grid_set_actions(c.actions)) * c.teacher_probe_steps
-                                     + episodes * c.steps)
+                                     + twin_probes + episodes * c.steps)
     assert c.env_steps + teacher_max <= 20_000
 
 

@@ -296,8 +296,11 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--agent", choices=tuple(PRESETS),
                     help="the agent (tuner/drl/config.py PRESETS): the paper's DQN (default), "
                          "the adaptive one, the adaptive one rewarded by the log of each "
-                         "window's final error, or the adaptive one with its budget in env "
-                         "steps (15,000)")
+                         "window's final error, the adaptive one with its budget in env "
+                         "steps (15,000), or the adaptive one taught first by the best held "
+                         "grid set per training draw (adaptive-teacher), with DAgger's "
+                         "aggregation (adaptive-dagger) or with labels that also hold on each "
+                         "draw's frictionless twin (adaptive-robust)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

@@ -106,6 +106,10 @@ class DrlConfig:
             policy reached; ``pretrain_steps`` more gradient steps follow each round.
         teacher_dagger_switch: the last tuning turn at which a DAgger roll-in hands over to the
             teacher (so ``teacher_dagger_switch`` roll-ins per draw and round).
+        teacher_twin_steps: tracking windows the best sets of a draw are also held for on its
+            frictionless twin, to pick a label that holds on both (0: off, the best set on the
+            draw is the label; :func:`tuner.drl.teacher.robust_set`).
+        teacher_twin_candidates: how many of a draw's best sets are held on its twin.
 
     Example:
         >>> DrlConfig(window=8).window
@@ -150,6 +154,8 @@ class DrlConfig:
     demo_weight: float = 1.0
     teacher_dagger_rounds: int = 0
     teacher_dagger_switch: int = 3
+    teacher_twin_steps: int = 0
+    teacher_twin_candidates: int = 6
 
     def __post_init__(self) -> None:
         # JSON round trips give lists: store tuples so equality and hashing hold
@@ -214,6 +220,8 @@ class DrlConfig:
         _num("demo_weight", self.demo_weight, "a weight >= 0", self.demo_weight >= 0)
         _int("teacher_dagger_rounds", self.teacher_dagger_rounds, 0)
         _int("teacher_dagger_switch", self.teacher_dagger_switch, 1)
+        _int("teacher_twin_steps", self.teacher_twin_steps, 0)
+        _int("teacher_twin_candidates", self.teacher_twin_candidates, 1)
         if self.teacher_draws and self.actions != "grid":
             raise ValueError(f"DrlConfig.teacher_draws = {self.teacher_draws!r} with actions = "
                              f"{self.actions!r}: the teacher demonstrates grid sets; expected "
@@ -307,3 +315,14 @@ PRESETS["adaptive-teacher"] = replace(
 #:   any of its results; the shipped policies are its teacher alone (``--env-steps 1``).
 PRESETS["adaptive-dagger"] = replace(PRESETS["adaptive-teacher"], env_steps=8_256,
                                      teacher_dagger_rounds=2, teacher_dagger_switch=3)
+#: * ``adaptive-robust``: ``adaptive-teacher`` with robust labels: on each draw its 6 best sets are
+#:   also held for 20 windows on the draw's frictionless twin, and the label is the one whose
+#:   worse mean error of the two is least (at most 16 x 6 x 20 = 1 920 env steps more, 8 864 in
+#:   all for the teacher), and 11 136 env steps of its own, so the two budgets add to at most
+#:   20 000. Why: a loop label chosen on a draw with friction can be only marginally stable
+#:   (adaptive-teacher seed 2 on a 50 ms loop: its 49 ms training draw's set oscillates on the
+#:   frictionless plant). These values were set after that diagnosis on the held-out loop
+#:   condition and a look at the labels they give on 32 training draws (14 change), and before
+#:   any of its results; the shipped policies are its teacher alone (``--env-steps 1``).
+PRESETS["adaptive-robust"] = replace(PRESETS["adaptive-teacher"], env_steps=11_136,
+                                     teacher_twin_steps=20, teacher_twin_candidates=6)

@@ -13,6 +13,16 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
    windows on that draw (``reset(options={"draw": d, "zero_first": 0})``: the same plant, link
    and setpoints for every set, no zero-setpoint turns). The best set is the surviving one with
    the least mean final error; a draw on which none survives gives no demonstration.
+
+   **Robust labels, optional** (``teacher_twin_steps`` > 0). The ``teacher_twin_candidates``
+   best sets are also held for ``teacher_twin_steps`` windows on the draw's frictionless twin
+   (:func:`twin`: the same draw with no dry friction, the least damped plant it could be), and
+   the label is the candidate with the least worse-of-the-two mean error; a candidate that
+   diverges on the twin scores infinity, and a draw on which every candidate does gives no
+   demonstration. Why: a set chosen on a draw with friction can be only marginally stable,
+   and the 8-window probe cannot see it (a 49 ms loop draw with 0.047 N of friction: its best
+   set, (0.8, 1.5, 3), stays under 0.2 mm for 50 windows there, and bursts to 1.3 mm in
+   windows 10-15 on the frictionless plant).
 2. **Demonstrate.** An ordinary training episode on the draw (the env's start gains and zero
    turns) in which the best set is commanded at every step; its n-step transitions go to
    :attr:`DqnAgent.demos`, which the replay never overwrites.
@@ -38,6 +48,7 @@ of :class:`cathlab.env.PidTuningEnv`.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -75,17 +86,53 @@ def probe(env: Any, draw: Any, action: int, *, seed: int, steps: int) -> tuple[b
     return True, float(np.mean(errors)), len(errors)
 
 
+def ranked_sets(env: Any, draw: Any, actions: list[int], *, seed: int, steps: int,
+                ) -> tuple[list[tuple[float, int]], int]:
+    """The surviving actions of ``actions`` held on ``draw`` as ``(mean final error in mm,
+    action)``, least error first (ties in the order of ``actions``), and the env steps the
+    probes took."""
+    alive, used = [], 0
+    for i, a in enumerate(actions):
+        ok, mm, n = probe(env, draw, a, seed=seed, steps=steps)
+        used += n
+        if ok:
+            alive.append((mm, i, a))
+    return [(mm, a) for mm, _, a in sorted(alive)], used
+
+
 def best_set(env: Any, draw: Any, actions: list[int], *, seed: int, steps: int,
              ) -> tuple[int | None, float, int]:
     """The surviving action of ``actions`` with the least mean final error held on ``draw``
     (``None`` when none survives), its error, and the env steps the probes took."""
-    best, best_mm, used = None, math.inf, 0
-    for a in actions:
-        ok, mm, n = probe(env, draw, a, seed=seed, steps=steps)
+    ranked, used = ranked_sets(env, draw, actions, seed=seed, steps=steps)
+    return (ranked[0][1], ranked[0][0], used) if ranked else (None, math.inf, used)
+
+
+def twin(draw: Any) -> Any:
+    """The draw's frictionless twin: the same plant, link and setpoints with no dry friction.
+
+    Example:
+        >>> from cathlab.scenario.train import Draw
+        >>> d = Draw(1, 1, 1, 1, 0.05, "rigid", 0.0, 1, 0.0, 0.0, 0.0, "master", 0.05)
+        >>> twin(d).frictionloss_n, twin(d).loop_delay_s, d.frictionloss_n
+        (0.0, 0.05, 0.05)
+    """
+    return replace(draw, frictionloss_n=0.0)
+
+
+def robust_set(env: Any, draw: Any, ranked: list[tuple[float, int]], *, seed: int, steps: int,
+               candidates: int) -> tuple[int | None, float, float, int]:
+    """Of the first ``candidates`` of ``ranked`` (:func:`ranked_sets` on ``draw``), the one
+    whose worse mean error, on the draw or held ``steps`` windows on its :func:`twin`, is least
+    (``None`` when every one diverges on the twin; ties to the better ranked): ``(action, its
+    error on the draw, on the twin, env steps the twin probes took)``."""
+    best, best_score, best_mm, best_twin, used = None, math.inf, math.inf, math.inf, 0
+    for mm, a in ranked[:candidates]:
+        ok, twin_mm, n = probe(env, twin(draw), a, seed=seed, steps=steps)
         used += n
-        if ok and mm < best_mm:
-            best, best_mm = a, mm
-    return best, best_mm, used
+        if ok and max(mm, twin_mm) < best_score:
+            best, best_score, best_mm, best_twin = a, max(mm, twin_mm), mm, twin_mm
+    return best, best_mm, best_twin, used
 
 
 def demonstrate(agent: DqnAgent, env: Any, action: int, *, seed: int, draw: Any,
@@ -134,17 +181,23 @@ def roll_ins(config: Any) -> list[int]:
 
 def max_env_steps(config: Any) -> int:
     """The most env steps :func:`teach` can take for ``config`` (unstable probes and episodes end
-    early, so it usually takes fewer): per draw, every grid set probed, then one demonstration
-    episode plus one per roll-in and DAgger round.
+    early, so it usually takes fewer): per draw, every grid set probed, the candidates probed on
+    the twin, then one demonstration episode plus one per roll-in and DAgger round.
 
     Example:
         >>> from tuner.drl.config import DrlConfig
         >>> cfg = DrlConfig(actions="grid", steps=50, teacher_draws=16, teacher_probe_steps=8)
         >>> max_env_steps(cfg), max_env_steps(DrlConfig(**{**cfg.to_dict(), "teacher_dagger_rounds": 2}))
         (6944, 11744)
+        >>> max_env_steps(DrlConfig(**{**cfg.to_dict(), "teacher_twin_steps": 20}))  # 6 candidates
+        8864
     """
     episodes = 1 + config.teacher_dagger_rounds * len(roll_ins(config))
-    probes = len(grid_set_actions(config.actions)) * config.teacher_probe_steps
+    sets = len(grid_set_actions(config.actions))
+    probes = sets * config.teacher_probe_steps
+    if config.teacher_twin_steps:
+        probes += min(config.teacher_twin_candidates, sets) * min(config.teacher_twin_steps,
+                                                                  config.steps)
     return config.teacher_draws * (probes + episodes * config.steps)
 
 
@@ -168,10 +221,18 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
         draw = env.last_draw
         if draw is None:
             raise ValueError("the teacher needs an env with a [train] table (env.last_draw is None)")
-        a, mm, used = best_set(env, draw, actions, seed=s, steps=cfg.teacher_probe_steps)
-        env_steps += used
+        ranked, used = ranked_sets(env, draw, actions, seed=s, steps=cfg.teacher_probe_steps)
+        a, mm = (ranked[0][1], ranked[0][0]) if ranked else (None, math.inf)
         row = {"seed": s, "topology": draw.topology, "best": None, "best_mm": None,
                "demo_steps": 0}
+        if cfg.teacher_twin_steps:  # robust labels (module docstring, 1.)
+            row.update(plain_best=list(GRID[table[a][1]]) if ranked else None, twin_mm=None)
+            a, mm, twin_mm, n = robust_set(env, draw, ranked, seed=s, steps=cfg.teacher_twin_steps,
+                                           candidates=cfg.teacher_twin_candidates)
+            used += n
+            if a is not None:
+                row["twin_mm"] = twin_mm
+        env_steps += used
         n = 0  # no survivor: no demonstration on this draw
         if a is not None:
             n = demonstrate(agent, env, a, seed=s, draw=draw)
