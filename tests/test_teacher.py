@@ -353,3 +353,6 @@ def test_teacher_bench_quick_prints_its_ratio():
     bad = subprocess.run([sys.executable, str(root / "bench" / "teacher.py"), "--dagger-rounds", "-1"],
                          capture_output=True, text=True, cwd=root, timeout=60)
     assert bad.returncode == 2 and "--dagger-rounds -1: expected an integer >= 0" in bad.stderr
+    bad = subprocess.run([sys.executable, str(root / "bench" / "teacher.py"), "--twin-steps", "-2"],
+                         capture_output=True, text=True, cwd=root, timeout=60)
+    assert bad.returncode == 2 and "--twin-steps -2: expected an integer >= 0" in bad.stderr

@@ -16,13 +16,13 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
 
    **Robust labels, optional** (``teacher_twin_steps`` > 0). The ``teacher_twin_candidates``
    best sets are also held for ``teacher_twin_steps`` windows on the draw's frictionless twin
-   (:func:`twin`: the same draw with no dry friction, the least damped plant it could be), and
-   the label is the candidate with the least worse-of-the-two mean error; a candidate that
-   diverges on the twin scores infinity, and a draw on which every candidate does gives no
-   demonstration. Why: a set chosen on a draw with friction can be only marginally stable,
-   and the 8-window probe cannot see it (a 49 ms loop draw with 0.047 N of friction: its best
-   set, (0.8, 1.5, 3), stays under 0.2 mm for 50 windows there, and bursts to 1.3 mm in
-   windows 10-15 on the frictionless plant).
+   (:func:`twin`: the same draw with no dry friction, the default ``[train]`` range's lower
+   edge), and the label is the candidate with the least worse-of-the-two mean error; a
+   candidate that diverges on the twin scores infinity, and a draw on which every candidate
+   does gives no demonstration. Why: a set chosen on a draw with friction can be only
+   marginally stable, and the 8-window probe cannot see it (a 49 ms loop draw with 0.047 N of
+   friction: its best set, (0.8, 1.5, 3), stays under 0.2 mm for 50 windows there, and bursts
+   to 1.3 mm in windows 10-15 on the frictionless plant).
 2. **Demonstrate.** An ordinary training episode on the draw (the env's start gains and zero
    turns) in which the best set is commanded at every step; its n-step transitions go to
    :attr:`DqnAgent.demos`, which the replay never overwrites.
