@@ -14,6 +14,11 @@ a stratified-bootstrap 95 % CI (rliable). Algorithms:
 * ``drl``: ours, :data:`tuner.drl.config.PRESETS` ``adaptive`` (discrete, 55 actions, the
   stability shield);
 * ``drl-paper``: the paper's agent (``paper`` preset) on the same env;
+* ``drl-robust``: ours taught by the robust teacher alone (``adaptive-robust`` with one env step
+  of its own, the shipped ``drl-robust-only`` policies' command), scored once, after the
+  teacher. Its budget is every env step the teacher took (probes, twin probes,
+  demonstrations); it is shown at each budget that covers them (at most 8,864 steps at the
+  preset's 16 draws), ``-`` below that;
 * ``sac``, ``ppo``: SB3 defaults on the continuous env (``cathlab/PidTuning-v0``);
 * ``rppo``: sb3-contrib's RecurrentPPO (LSTM policy) on the continuous env.
 
@@ -21,7 +26,7 @@ Also printed: the wall time of a 2,000-step training run of ours against 2,000 r
 with random actions, measured in the same run before the workers start (goal: <= 60 s).
 
     python bench/sample_efficiency.py [--budgets 5000,20000] [--seeds 5] [--workers 2]
-                                      [--algos drl,drl-paper,sac,ppo,rppo] [--quick]
+                                      [--algos drl,drl-paper,drl-robust,sac,ppo,rppo] [--quick]
                                       [--conditions nominal,mass_x2,tau_x2,loop_50]
 """
 
@@ -41,8 +46,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-ALGOS = ("drl", "drl-paper", "sac", "ppo", "rppo")
+ALGOS = ("drl", "drl-paper", "drl-robust", "sac", "ppo", "rppo")
 NAMES = {"drl": "drl (ours, adaptive DQN)", "drl-paper": "drl (the paper's DQN)",
+         "drl-robust": "drl (ours, robust teacher alone)",
          "sac": "SB3 SAC", "ppo": "SB3 PPO", "rppo": "sb3-contrib RecurrentPPO"}
 EVAL_SEED0 = 40_000
 WARMUP = 20
@@ -54,10 +60,13 @@ def _base():
     return load_scenario(ROOT / "scenarios" / "adaptive.toml")
 
 
-def _config(algo: str, steps: int):
+def _config(algo: str, steps: int, quick: bool = False):
     from tuner.drl.config import PRESETS
 
-    cfg = PRESETS["paper" if algo == "drl-paper" else "adaptive"]
+    cfg = PRESETS[{"drl-paper": "paper", "drl-robust": "adaptive-robust"}.get(algo, "adaptive")]
+    if algo == "drl-robust" and quick:  # a teacher small enough for --quick's budgets
+        cfg = replace(cfg, teacher_draws=1, teacher_probe_steps=1, teacher_twin_steps=2,
+                      teacher_twin_candidates=2, pretrain_steps=20)
     return replace(cfg, steps=steps, zero_first=min(10, steps - 1), gain_bounds=(0.01, 10.0))
 
 
@@ -117,7 +126,17 @@ def run_job(job: tuple[str, int, dict]) -> dict[str, Any]:
     out: dict[str, Any] = {"algo": algo, "seed": seed, "errors": {}}
     t0 = time.perf_counter()
     base = _base()
-    if algo.startswith("drl"):
+    if algo == "drl-robust":
+        from cathlab.training import from_scenario, train
+        from tuner.drl.train import GreedyChooser
+
+        cfg, kw = from_scenario(base, _config(algo, args.steps, args.quick))
+        agent, _ = train(replace(cfg, env_steps=1), kw, seed=seed, progress=False)
+        used = agent.teacher["env_steps"] + agent.steps
+        score = _score(lambda env: GreedyChooser(agent), algo, args, seed, True)
+        out["env_steps"] = used
+        out["errors"] = {b: (score if b >= used else None) for b in budgets}
+    elif algo.startswith("drl"):
         from cathlab.training import from_scenario, train
         from tuner.drl.train import GreedyChooser
 
@@ -251,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
           f"training ours {ours:.2f} s, ratio {ours / raw:.2f} (goal: training <= 60 s)",
           flush=True)
     zn = zn_errors(args)
-    order = {"sac": 0, "rppo": 1, "drl": 2, "drl-paper": 3, "ppo": 4}
+    order = {"sac": 0, "rppo": 1, "drl-robust": 2, "drl": 3, "drl-paper": 4, "ppo": 5}
     jobs = [(algo, s, vars(args) | {"json": None})
             for algo in sorted(algos, key=order.__getitem__) for s in range(args.seeds)]
     from experiments.bench_report import iqm_ci
@@ -273,17 +292,24 @@ def main(argv: list[str] | None = None) -> int:
         rs = sorted((r for r in results if r["algo"] == algo), key=lambda r: r["seed"])
         cells = []
         for b in args.budgets:
+            if any(r["errors"][b] is None for r in rs):  # a budget below the teacher's steps
+                table.setdefault(algo, {})[str(b)] = None
+                cells.append("-")
+                continue
             m = np.array([[zn[(c, r["seed"])] / max(r["errors"][b][c], 1e-12)
                            for c in args.conditions] for r in rs])
             point, lo, hi = iqm_ci(m)
             table.setdefault(algo, {})[str(b)] = [point, lo, hi]
             cells.append(f"{point:.3f} [{lo:.3f}, {hi:.3f}]")
+        used = [r["env_steps"] for r in rs if "env_steps" in r]
         print(f"{NAMES[algo].ljust(w)}  " + "  ".join(c.rjust(24) for c in cells)
-              + f"   {np.mean([r['wall_s'] for r in rs]):6.0f} s")
-    if "drl" in table and "sac" in table:
-        b = str(args.budgets[-1])
-        ratio = table["drl"][b][0] / max(table["sac"][b][0], 1e-12)
-        print(f"ratio ours/SAC (IQM score at {b} steps) {ratio:.2f}")
+              + f"   {np.mean([r['wall_s'] for r in rs]):6.0f} s"
+              + (f" ({min(used)}-{max(used)} env steps)" if used else ""))
+    b = str(args.budgets[-1])
+    for ours in ("drl", "drl-robust"):
+        if table.get(ours, {}).get(b) and "sac" in table:
+            ratio = table[ours][b][0] / max(table["sac"][b][0], 1e-12)
+            print(f"ratio {ours}/SAC (IQM score at {b} steps) {ratio:.2f}")
     if args.json:
         args.json.write_text(json.dumps({"budgets": args.budgets, "seeds": args.seeds,
                                          "timing": {"raw_s": raw, "ours_s": ours},

@@ -488,9 +488,16 @@ def test_importing_tuner_does_not_import_torch():
 def test_sample_efficiency_bench_quick_runs_and_prints_its_table():
     out = subprocess.run([sys.executable, str(ROOT / "bench" / "sample_efficiency.py"), "--quick"],
                          check=True, capture_output=True, text=True, cwd=ROOT, timeout=600).stdout
-    assert "ratio ours/SAC" in out and "ZN-normalised score" in out
+    assert "ratio drl/SAC" in out and "ZN-normalised score" in out
     for name in ("drl (ours", "drl (the paper", "SB3 SAC", "SB3 PPO", "RecurrentPPO"):
         assert name in out
+    # the quick robust teacher's env steps (48 probes, at most 2 x 2 on the twin, one episode of
+    # the scenario's 50 steps, one step of its own) are over the 60-step budget and within the
+    # 120-step one
+    row = next(x for x in out.splitlines() if x.startswith("drl (ours, robust teacher alone)"))
+    m = re.search(r"\)\s+-\s+\d+\.\d+ \[.*\((\d+)-\1 env steps\)$", row)
+    assert m and 60 < int(m.group(1)) <= 48 + 4 + 50 + 1, row
+    assert "ratio drl-robust/SAC" in out
 
 
 def test_drl_diagnostics_preferences_compares_action_rankings_across_draws(tmp_path):
