@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import logging
 import re
 import subprocess
@@ -272,7 +273,8 @@ def test_save_load_round_trip_gives_identical_actions(learnt, tmp_path):
     assert md["format_version"] == FORMAT_VERSION and md["seed"] == LEARN_SEED
     assert md["observation"]["feature_names"] == list(FEATURE_NAMES)
     assert md["actions"]["names"] == list(ACTION_NAMES)
-    assert set(md["versions"]) >= {"torch", "numpy", "gymnasium", "cathlab"}
+    assert set(md["versions"]) >= {"torch", "numpy", "gymnasium", "cathlab", "mujoco"}
+    assert md["versions"]["mujoco"] == importlib.metadata.version("mujoco")
     assert md["metrics"] == metrics and DrlConfig.from_dict(md["config"]) == agent.config
     assert md["env_kwargs"] == {"period_s": 0.2}
     # the greedy rollout of the loaded policy is the trained agent's

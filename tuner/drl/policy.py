@@ -99,16 +99,21 @@ def jsonable(obj: Any) -> Any:
 
 
 def package_versions() -> dict[str, str]:
-    """Versions of the packages a policy depends on."""
+    """Versions of the packages a policy depends on, MuJoCo's too: its physics is what the policy
+    trained on, and torch's and numpy's versions alone do not pin the weights (a policy retrained
+    from the same seed and commit on another machine, with the same torch and numpy, came out
+    different)."""
     import gymnasium
 
-    try:
-        cathlab = importlib_metadata.version("cathlab")
-    except importlib_metadata.PackageNotFoundError:
-        cathlab = "unknown"
+    def version(name: str) -> str:
+        try:
+            return importlib_metadata.version(name)
+        except importlib_metadata.PackageNotFoundError:
+            return "unknown"
+
     return {"torch": torch.__version__, "numpy": np.__version__,
-            "gymnasium": gymnasium.__version__, "cathlab": cathlab,
-            "python": platform.python_version()}
+            "gymnasium": gymnasium.__version__, "cathlab": version("cathlab"),
+            "mujoco": version("mujoco"), "python": platform.python_version()}
 
 
 def observation_layout(window: int, features: str = "paper") -> dict[str, Any]:
