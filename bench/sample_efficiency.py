@@ -126,21 +126,18 @@ def run_job(job: tuple[str, int, dict]) -> dict[str, Any]:
     out: dict[str, Any] = {"algo": algo, "seed": seed, "errors": {}}
     t0 = time.perf_counter()
     base = _base()
-    if algo == "drl-robust":
+    if algo.startswith("drl"):
         from cathlab.training import from_scenario, train
         from tuner.drl.train import GreedyChooser
 
         cfg, kw = from_scenario(base, _config(algo, args.steps, args.quick))
+    if algo == "drl-robust":  # the teacher alone, scored once: every budget that covers it
         agent, _ = train(replace(cfg, env_steps=1), kw, seed=seed, progress=False)
         used = agent.teacher["env_steps"] + agent.steps
         score = _score(lambda env: GreedyChooser(agent), algo, args, seed, True)
         out["env_steps"] = used
         out["errors"] = {b: (score if b >= used else None) for b in budgets}
     elif algo.startswith("drl"):
-        from cathlab.training import from_scenario, train
-        from tuner.drl.train import GreedyChooser
-
-        cfg, kw = from_scenario(base, _config(algo, args.steps))
         pending = list(budgets)
 
         def cb(ep: int, row: dict, agent) -> bool:

@@ -45,6 +45,18 @@ def _adaptive(**kw):
     return replace(cfg, **kw), env_kw
 
 
+def _taught(**kw):
+    """Teach a tiny agent (seed 4, one draw) with ``TINY`` plus ``kw``; then reset the env to
+    that draw. Returns ``(cfg, env, agent, info, row, draw)``."""
+    cfg, env_kw = _adaptive(**{**TINY, **kw})
+    env = make_env(cfg, env_kw)
+    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
+    info = teach(agent, env, seed=4)
+    (row,) = info["draws"]
+    env.reset(seed=row["seed"])
+    return cfg, env, agent, info, row, env.last_draw
+
+
 def _weights(agent) -> str:
     return hashlib.sha256(b"".join(v.numpy().tobytes()
                                    for v in agent.online.state_dict().values())).hexdigest()
@@ -163,14 +175,8 @@ def test_pretrain_without_demonstrations_says_so():
 
 # -- the teacher on the real env ----------------------------------------------------------------
 def test_the_teacher_demonstrates_the_best_held_set_and_counts_its_env_steps():
-    cfg, kw = _adaptive(**TINY)
-    env = make_env(cfg, kw)
-    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
-    info = teach(agent, env, seed=4)
-    (row,) = info["draws"]
+    cfg, env, agent, info, row, draw = _taught()
     # the same probes, one by one: the teacher's pick is the least error of the survivors
-    env.reset(seed=row["seed"])
-    draw = env.last_draw
     assert draw.topology == row["topology"]
     table = ACTION_SETS["grid"]
     probes = {a: probe(env, draw, a, seed=row["seed"], steps=1) for a in grid_set_actions("grid")}
@@ -220,14 +226,9 @@ def test_a_dagger_roll_in_demonstrates_the_teachers_set_from_the_state_the_polic
 
 
 def test_teaching_with_dagger_adds_the_roll_in_demonstrations_and_counts_their_steps():
-    cfg, kw = _adaptive(**TINY, teacher_dagger_rounds=1, teacher_dagger_switch=2)
-    env = make_env(cfg, kw)
-    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
-    info = teach(agent, env, seed=4)
-    (row,) = info["draws"]
+    cfg, env, agent, info, row, draw = _taught(teacher_dagger_rounds=1, teacher_dagger_switch=2)
     (rnd,) = info["dagger"]
-    env.reset(seed=row["seed"])
-    probes = sum(probe(env, env.last_draw, a, seed=row["seed"], steps=1)[2]
+    probes = sum(probe(env, draw, a, seed=row["seed"], steps=1)[2]
                  for a in grid_set_actions("grid"))
     assert info["env_steps"] == probes + row["demo_steps"] + rnd["env_steps"]
     assert rnd["env_steps"] == 2 * cfg.steps  # roll-ins of 1 and 2 turns, whole episodes
@@ -244,13 +245,7 @@ def test_teaching_with_dagger_adds_the_roll_in_demonstrations_and_counts_their_s
 def test_robust_labels_are_the_best_sets_that_also_hold_on_the_frictionless_twin():
     """The label is, of the draw's best candidates, the least worse-of-draw-and-twin error,
     the twin being the draw without friction; the twin probes are counted."""
-    cfg, kw = _adaptive(**TINY, teacher_twin_steps=3, teacher_twin_candidates=4)
-    env = make_env(cfg, kw)
-    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
-    info = teach(agent, env, seed=4)
-    (row,) = info["draws"]
-    env.reset(seed=row["seed"])
-    draw = env.last_draw
+    cfg, env, agent, info, row, draw = _taught(teacher_twin_steps=3, teacher_twin_candidates=4)
     assert draw.frictionloss_n > 0.01 and twin(draw).frictionloss_n == 0.0
     table = ACTION_SETS["grid"]
     ranked, used = ranked_sets(env, draw, grid_set_actions("grid"), seed=row["seed"], steps=1)

@@ -127,8 +127,9 @@ def robust_set(env: Any, draw: Any, ranked: list[tuple[float, int]], *, seed: in
     (``None`` when every one diverges on the twin; ties to the better ranked): ``(action, its
     error on the draw, on the twin, env steps the twin probes took)``."""
     best, best_score, best_mm, best_twin, used = None, math.inf, math.inf, math.inf, 0
+    frictionless = twin(draw)
     for mm, a in ranked[:candidates]:
-        ok, twin_mm, n = probe(env, twin(draw), a, seed=seed, steps=steps)
+        ok, twin_mm, n = probe(env, frictionless, a, seed=seed, steps=steps)
         used += n
         if ok and max(mm, twin_mm) < best_score:
             best, best_score, best_mm, best_twin = a, max(mm, twin_mm), mm, twin_mm
