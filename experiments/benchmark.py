@@ -26,7 +26,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   pre-training, an ablation; ``drl-dagger-only``: the teacher with DAgger's aggregation
   (preset ``adaptive-dagger``), stopped after it; ``drl-robust-only``: the teacher with labels
   that also hold on each draw's frictionless twin (preset ``adaptive-robust``), stopped after
-  it; ``drl-paper``: the paper's agent),
+  it; ``drl-shield-free-only``: such labels that must also hold without the stability shield
+  (preset ``adaptive-shield-free``), stopped after its teacher; ``drl-paper``: the paper's
+  agent),
   evaluated as deployed (the live tuner in the tuner node).
 
 ``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
@@ -44,6 +46,7 @@ Example:
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
@@ -289,13 +292,14 @@ class Benchmark:
 
 
 def find_policies(folder: Path, prefix: str) -> list[tuple[int, str]]:
-    """``(training seed, path)`` of ``folder/<prefix>-s<seed>.pt`` files, by seed."""
+    """``(training seed, path)`` of ``folder/<prefix>-s<seed>.pt`` files, by seed: the whole
+    name must match, so ``adaptive`` does not take ``adaptive-shield-free-only-s0.pt``."""
+    name = re.compile(rf"{re.escape(prefix)}-s(\d+)\.pt")
     out = []
-    for p in sorted(Path(folder).glob(f"{prefix}-s*.pt")):
-        try:
-            out.append((int(p.stem.rsplit("-s", 1)[1]), str(p)))
-        except ValueError:
-            continue
+    for p in Path(folder).glob(f"{prefix}-s*.pt"):
+        m = name.fullmatch(p.name)
+        if m:
+            out.append((int(m.group(1)), str(p)))
     return sorted(out)
 
 
@@ -315,6 +319,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-teacher": "adaptive-teacher", "drl-teacher-only": "adaptive-teacher-only",
                    "drl-dagger-only": "adaptive-dagger-only",
                    "drl-robust-only": "adaptive-robust-only",
+                   "drl-shield-free-only": "adaptive-shield-free-only",
                    "drl-paper": "paper"}
 
 
