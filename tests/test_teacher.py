@@ -285,6 +285,53 @@ def test_a_label_that_diverges_on_the_twin_is_never_chosen():
     assert robust_set(env, draw, ranked, seed=21, steps=8, candidates=1)[0] is None
 
 
+def _held(env, draw, action, *, seed, steps, zero_first):
+    """Hold ``action`` by hand: per window ``(final error, shield trips so far)``."""
+    env.reset(seed=seed, options={"draw": draw, "zero_first": zero_first})
+    out = []
+    for _ in range(steps):
+        _, _, terminated, _, info = env.step(action)
+        out.append((info["final_error_mm"], info["shield_trips"]))
+        assert not terminated
+    return out
+
+
+def test_a_shield_free_probe_starts_quiet_and_fails_where_the_shield_trips():
+    """On an 80 ms loop draw's twin (a training draw), the set (0.8, 1.5, 3) survives a plain
+    probe only because the shield trips and caps it; the shield-free probe calls that diverged.
+    A set that holds without a trip is scored on the windows after its zero turn."""
+    cfg, kw = _adaptive(**TINY)
+    env = make_env(cfg, kw)
+    env.reset(seed=219121268)
+    draw = twin(env.last_draw)
+    assert draw.topology == "master" and draw.loop_delay_s > 0.07
+    acts = {tuple(GRID[ACTION_SETS["grid"][a][1]]): a for a in grid_set_actions("grid")}
+    hot, calm = acts[(0.8, 1.5, 3.0)], acts[(0.2, 0.3, 0.2)]
+    by_hand = _held(env, draw, hot, seed=219121268, steps=3, zero_first=0)
+    assert by_hand[-1][1] >= 1  # the shield tripped and the loop survived on backed-off gains
+    assert probe(env, draw, hot, seed=219121268, steps=3) == (True, np.mean([e for e, _ in by_hand]), 3)
+    ok, mm, used = probe(env, draw, hot, seed=219121268, steps=3, shield_free=True)
+    assert (ok, mm) == (False, float("inf")) and 1 <= used <= 4
+    quiet = _held(env, draw, calm, seed=219121268, steps=4, zero_first=1)
+    assert quiet[-1][1] == 0 and quiet[0][0] < 1e-3  # no trip; the zero turn holds still
+    assert probe(env, draw, calm, seed=219121268, steps=3, shield_free=True) == (
+        True, np.mean([e for e, _ in quiet[1:]]), 4)
+
+
+def test_shield_free_labels_come_from_shield_free_probes_and_count_their_zero_turns():
+    cfg, env, agent, info, row, draw = _taught(teacher_shield_free=True, teacher_twin_steps=2,
+                                               teacher_twin_candidates=3)
+    acts = grid_set_actions("grid")
+    ranked, used = ranked_sets(env, draw, acts, seed=row["seed"], steps=1, shield_free=True)
+    label, mm, twin_mm, n = robust_set(env, draw, ranked, seed=row["seed"], steps=2, candidates=3,
+                                       shield_free=True)
+    assert row["best"] == list(GRID[ACTION_SETS["grid"][label][1]]) and row["twin_mm"] == twin_mm
+    assert info["env_steps"] == used + n + row["demo_steps"]
+    assert len(ranked) == len(acts) and used == 2 * len(acts)  # each probe's zero turn counts
+    plain = ranked_sets(env, draw, acts, seed=row["seed"], steps=1)
+    assert plain != (ranked, used)
+
+
 def test_training_with_a_teacher_keeps_its_steps_apart_and_records_them(tmp_path):
     """The env-step budget is the agent's own; the teacher's steps are recorded with the policy;
     the same seed gives the same weights; a given agent (fine-tuning) is not taught again."""
@@ -318,18 +365,21 @@ def test_training_without_a_teacher_records_none(tmp_path):
     ({"teacher_dagger_switch": 0}, r"teacher_dagger_switch = 0: expected an integer >= 1"),
     ({"teacher_twin_steps": -1}, r"teacher_twin_steps = -1: expected an integer >= 0"),
     ({"teacher_twin_candidates": 0}, r"teacher_twin_candidates = 0: expected an integer >= 1"),
+    ({"teacher_shield_free": 1}, r"teacher_shield_free = 1: expected a bool"),
 ])
 def test_teacher_settings_are_validated(kw, match):
     with pytest.raises(ValueError, match=match):
         DrlConfig(**kw)
 
 
-@pytest.mark.parametrize("preset", ["adaptive-teacher", "adaptive-dagger", "adaptive-robust"])
+@pytest.mark.parametrize("preset", ["adaptive-teacher", "adaptive-dagger", "adaptive-robust",
+                                    "adaptive-shield-free"])
 def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
     c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS[preset])
     episodes = 1 + c.teacher_dagger_rounds * c.teacher_dagger_switch  # per draw, at most
-    twin_probes = c.teacher_twin_candidates * c.teacher_twin_steps
-    teacher_max = c.teacher_draws * (len(grid_set_actions(c.actions)) * c.teacher_probe_steps
+    quiet = int(c.teacher_shield_free)  # each probe's zero turn
+    twin_probes = c.teacher_twin_candidates * (c.teacher_twin_steps + quiet) * bool(c.teacher_twin_steps)
+    teacher_max = c.teacher_draws * (len(grid_set_actions(c.actions)) * (c.teacher_probe_steps + quiet)
                                      + twin_probes + episodes * c.steps)
     assert c.env_steps + teacher_max <= 20_000
 

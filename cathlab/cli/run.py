@@ -299,8 +299,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "window's final error, the adaptive one with its budget in env "
                          "steps (15,000), or the adaptive one taught first by the best held "
                          "grid set per training draw (adaptive-teacher), with DAgger's "
-                         "aggregation (adaptive-dagger) or with labels that also hold on each "
-                         "draw's frictionless twin (adaptive-robust)")
+                         "aggregation (adaptive-dagger), with labels that also hold on each "
+                         "draw's frictionless twin (adaptive-robust), or with such labels that "
+                         "must also hold without the stability shield (adaptive-shield-free)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

@@ -110,6 +110,10 @@ class DrlConfig:
             frictionless twin, to pick a label that holds on both (0: off, the best set on the
             draw is the label; :func:`tuner.drl.teacher.robust_set`).
         teacher_twin_candidates: how many of a draw's best sets are held on its twin.
+        teacher_shield_free: labels must hold without the stability shield: each teacher probe
+            starts with one zero-setpoint turn, and one on which the shield trips counts as
+            diverged (:func:`tuner.drl.teacher.probe`; off: a probe scores whatever gains the
+            shield left).
 
     Example:
         >>> DrlConfig(window=8).window
@@ -156,6 +160,7 @@ class DrlConfig:
     teacher_dagger_switch: int = 3
     teacher_twin_steps: int = 0
     teacher_twin_candidates: int = 6
+    teacher_shield_free: bool = False
 
     def __post_init__(self) -> None:
         # JSON round trips give lists: store tuples so equality and hashing hold
@@ -202,7 +207,7 @@ class DrlConfig:
         if self.loss not in LOSSES:
             raise ValueError(f"DrlConfig.loss = {self.loss!r}: expected one of {', '.join(LOSSES)}")
         _num("max_grad_norm", self.max_grad_norm, "a norm >= 0 (0 disables)", self.max_grad_norm >= 0)
-        for name in ("double_dqn", "dueling", "shield"):
+        for name in ("double_dqn", "dueling", "shield", "teacher_shield_free"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected a bool")
         _int("torch_threads", self.torch_threads, 1, 256)
@@ -326,3 +331,13 @@ PRESETS["adaptive-dagger"] = replace(PRESETS["adaptive-teacher"], env_steps=8_25
 #:   any of its results; the shipped policies are its teacher alone (``--env-steps 1``).
 PRESETS["adaptive-robust"] = replace(PRESETS["adaptive-teacher"], env_steps=11_136,
                                      teacher_twin_steps=20, teacher_twin_candidates=6)
+#: * ``adaptive-shield-free``: ``adaptive-robust`` whose labels must hold without the shield
+#:   (``teacher_shield_free``: a zero turn before each probe, a trip ends it as diverged; at most
+#:   16 x (48 x 9 + 6 x 21 + 50) = 9 728 env steps for the teacher), and 10 272 env steps of its
+#:   own, so the two budgets add to at most 20 000. Why: ``adaptive-robust``'s probes of its loop
+#:   labels tripped the shield, so they scored the backed-off gains; held from an episode's zero
+#:   turns, as deployed, 9 of its 40 loop labels diverge on the twin, 3 of them on the draw too
+#:   (the teacher module's docstring). Set from that diagnosis on training draws, before any
+#:   result.
+PRESETS["adaptive-shield-free"] = replace(PRESETS["adaptive-robust"], env_steps=10_272,
+                                          teacher_shield_free=True)

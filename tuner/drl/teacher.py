@@ -23,6 +23,16 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
    marginally stable, and the 8-window probe cannot see it (a 49 ms loop draw with 0.047 N of
    friction: its best set, (0.8, 1.5, 3), stays under 0.2 mm for 50 windows there, and bursts
    to 1.3 mm in windows 10-15 on the frictionless plant).
+
+   **Shield-free labels, optional** (``teacher_shield_free``). Every probe starts with one
+   zero-setpoint turn and ends as diverged when the stability shield trips (:func:`probe`).
+   Why: a trip caps the gains for the rest of the episode, so a probe that trips scores the
+   backed-off gains, not the set, while the demonstration and the deployed policy command the
+   set itself after the episode's quiet zero turns, where nothing trips until the setpoints
+   start. Of the ``adaptive-robust`` labels on the 40 loop draws of its five seeds, 4 trip the
+   shield in their own 8-window probe and 18 in their 20-window twin probe; held for a whole
+   episode from its zero turns, 9 of the 40 diverge on the twin within windows 9-19 (3 of them
+   on the draw too), while held as a probe starts (no zero turns) none diverges in 50 windows.
 2. **Demonstrate.** An ordinary training episode on the draw (the env's start gains and zero
    turns) in which the best set is commanded at every step; its n-step transitions go to
    :attr:`DqnAgent.demos`, which the replay never overwrites.
@@ -71,29 +81,40 @@ def grid_set_actions(actions: str) -> list[int]:
     return [i for i, (j, _) in enumerate(ACTION_SETS[actions]) if j == SET]
 
 
-def probe(env: Any, draw: Any, action: int, *, seed: int, steps: int) -> tuple[bool, float, int]:
+def probe(env: Any, draw: Any, action: int, *, seed: int, steps: int,
+          shield_free: bool = False) -> tuple[bool, float, int]:
     """Hold ``action`` for ``steps`` tracking windows on ``draw``: ``(survived, mean final error
-    in mm, env steps taken)``."""
-    env.reset(seed=seed, options={"draw": draw, "zero_first": 0})
+    in mm, env steps taken)``.
+
+    ``shield_free``: the set must hold without the stability shield. The probe starts with one
+    zero-setpoint turn (the set crosses the link before the first step, as after an episode's
+    zero turns; counted in the env steps, not in the error), and a trip of the shield ends it as
+    diverged: after a trip the shield caps the gains for the rest of the episode, so the error
+    that followed would be the backed-off gains', not the set's."""
+    quiet = 1 if shield_free else 0
+    env.reset(seed=seed, options={"draw": draw, "zero_first": quiet})
     errors: list[float] = []
-    for t in range(steps):
+    for t in range(quiet + steps):
         _, _, terminated, truncated, info = env.step(action)
-        if terminated:
+        if terminated or (shield_free and info["shield_trips"]):
             return False, math.inf, t + 1
-        errors.append(float(info["final_error_mm"]))
+        if t >= quiet:
+            errors.append(float(info["final_error_mm"]))
         if truncated:
             break
-    return True, float(np.mean(errors)), len(errors)
+    if not errors:  # the episode ended in the zero turn: nothing was scored
+        return False, math.inf, quiet
+    return True, float(np.mean(errors)), quiet + len(errors)
 
 
 def ranked_sets(env: Any, draw: Any, actions: list[int], *, seed: int, steps: int,
-                ) -> tuple[list[tuple[float, int]], int]:
-    """The surviving actions of ``actions`` held on ``draw`` as ``(mean final error in mm,
-    action)``, least error first (ties in the order of ``actions``), and the env steps the
-    probes took."""
+                shield_free: bool = False) -> tuple[list[tuple[float, int]], int]:
+    """The surviving actions of ``actions`` held on ``draw`` (:func:`probe`) as ``(mean final
+    error in mm, action)``, least error first (ties in the order of ``actions``), and the env
+    steps the probes took."""
     alive, used = [], 0
     for i, a in enumerate(actions):
-        ok, mm, n = probe(env, draw, a, seed=seed, steps=steps)
+        ok, mm, n = probe(env, draw, a, seed=seed, steps=steps, shield_free=shield_free)
         used += n
         if ok:
             alive.append((mm, i, a))
@@ -121,15 +142,18 @@ def twin(draw: Any) -> Any:
 
 
 def robust_set(env: Any, draw: Any, ranked: list[tuple[float, int]], *, seed: int, steps: int,
-               candidates: int) -> tuple[int | None, float, float, int]:
+               candidates: int, shield_free: bool = False,
+               ) -> tuple[int | None, float, float, int]:
     """Of the first ``candidates`` of ``ranked`` (:func:`ranked_sets` on ``draw``), the one
     whose worse mean error, on the draw or held ``steps`` windows on its :func:`twin`, is least
     (``None`` when every one diverges on the twin; ties to the better ranked): ``(action, its
-    error on the draw, on the twin, env steps the twin probes took)``."""
+    error on the draw, on the twin, env steps the twin probes took)``. ``shield_free`` as in
+    :func:`probe`."""
     best, best_score, best_mm, best_twin, used = None, math.inf, math.inf, math.inf, 0
     frictionless = twin(draw)
     for mm, a in ranked[:candidates]:
-        ok, twin_mm, n = probe(env, frictionless, a, seed=seed, steps=steps)
+        ok, twin_mm, n = probe(env, frictionless, a, seed=seed, steps=steps,
+                                shield_free=shield_free)
         used += n
         if ok and max(mm, twin_mm) < best_score:
             best, best_score, best_mm, best_twin = a, max(mm, twin_mm), mm, twin_mm
@@ -192,12 +216,16 @@ def max_env_steps(config: Any) -> int:
         (6944, 11744)
         >>> max_env_steps(DrlConfig(**{**cfg.to_dict(), "teacher_twin_steps": 20}))  # 6 candidates
         8864
+        >>> max_env_steps(DrlConfig(**{**cfg.to_dict(), "teacher_twin_steps": 20,
+        ...                            "teacher_shield_free": True}))  # a zero turn per probe
+        9728
     """
     episodes = 1 + config.teacher_dagger_rounds * len(roll_ins(config))
     sets = len(grid_set_actions(config.actions))
-    probes = sets * config.teacher_probe_steps
+    quiet = 1 if config.teacher_shield_free else 0  # a probe's zero turn (probe's shield_free)
+    probes = sets * (config.teacher_probe_steps + quiet)
     if config.teacher_twin_steps:
-        probes += min(config.teacher_twin_candidates, sets) * min(config.teacher_twin_steps,
+        probes += min(config.teacher_twin_candidates, sets) * min(config.teacher_twin_steps + quiet,
                                                                   config.steps)
     return config.teacher_draws * (probes + episodes * config.steps)
 
@@ -222,14 +250,16 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
         draw = env.last_draw
         if draw is None:
             raise ValueError("the teacher needs an env with a [train] table (env.last_draw is None)")
-        ranked, used = ranked_sets(env, draw, actions, seed=s, steps=cfg.teacher_probe_steps)
+        ranked, used = ranked_sets(env, draw, actions, seed=s, steps=cfg.teacher_probe_steps,
+                                   shield_free=cfg.teacher_shield_free)
         a, mm = (ranked[0][1], ranked[0][0]) if ranked else (None, math.inf)
         row = {"seed": s, "topology": draw.topology, "best": None, "best_mm": None,
                "demo_steps": 0}
         if cfg.teacher_twin_steps:  # robust labels (module docstring, 1.)
             row.update(plain_best=list(GRID[table[a][1]]) if ranked else None, twin_mm=None)
             a, mm, twin_mm, n = robust_set(env, draw, ranked, seed=s, steps=cfg.teacher_twin_steps,
-                                           candidates=cfg.teacher_twin_candidates)
+                                           candidates=cfg.teacher_twin_candidates,
+                                           shield_free=cfg.teacher_shield_free)
             used += n
             if a is not None:
                 row["twin_mm"] = twin_mm
