@@ -303,10 +303,10 @@ def main(argv: list[str] | None = None) -> int:
               + f"   {np.mean([r['wall_s'] for r in rs]):6.0f} s"
               + (f" ({min(used)}-{max(used)} env steps)" if used else ""))
     b = str(args.budgets[-1])
-    for ours in ("drl", "drl-robust"):
-        if table.get(ours, {}).get(b) and "sac" in table:
-            ratio = table[ours][b][0] / max(table["sac"][b][0], 1e-12)
-            print(f"ratio {ours}/SAC (IQM score at {b} steps) {ratio:.2f}")
+    for algo in ("drl", "drl-robust"):  # not `ours`: that is the timing the JSON records
+        if table.get(algo, {}).get(b) and "sac" in table:
+            ratio = table[algo][b][0] / max(table["sac"][b][0], 1e-12)
+            print(f"ratio {algo}/SAC (IQM score at {b} steps) {ratio:.2f}")
     if args.json:
         args.json.write_text(json.dumps({"budgets": args.budgets, "seeds": args.seeds,
                                          "timing": {"raw_s": raw, "ours_s": ours},

@@ -487,8 +487,9 @@ def test_importing_tuner_does_not_import_torch():
 
 
 # -- the benchmark script --------------------------------------------------------------------------
-def test_sample_efficiency_bench_quick_runs_and_prints_its_table():
-    out = subprocess.run([sys.executable, str(ROOT / "bench" / "sample_efficiency.py"), "--quick"],
+def test_sample_efficiency_bench_quick_runs_and_prints_its_table(tmp_path):
+    out = subprocess.run([sys.executable, str(ROOT / "bench" / "sample_efficiency.py"), "--quick",
+                          "--json", str(tmp_path / "se.json")],
                          check=True, capture_output=True, text=True, cwd=ROOT, timeout=600).stdout
     assert "ratio drl/SAC" in out and "ZN-normalised score" in out
     for name in ("drl (ours", "drl (the paper", "SB3 SAC", "SB3 PPO", "RecurrentPPO"):
@@ -500,6 +501,12 @@ def test_sample_efficiency_bench_quick_runs_and_prints_its_table():
     m = re.search(r"\)\s+-\s+\d+\.\d+ \[.*\((\d+)-\1 env steps\)$", row)
     assert m and 60 < int(m.group(1)) <= 48 + 4 + 50 + 1, row
     assert "ratio drl-robust/SAC" in out
+    import json as json_mod
+
+    rec = json_mod.loads((tmp_path / "se.json").read_text())  # the timing as printed, not a name
+    t = re.search(r"random actions (\d+\.\d+) s, training ours (\d+\.\d+) s", out)
+    assert [round(rec["timing"][k], 2) for k in ("raw_s", "ours_s")] == [float(v) for v in t.groups()]
+    assert rec["table"]["drl-robust"]["60"] is None and len(rec["table"]["drl-robust"]["120"]) == 3
 
 
 def test_drl_diagnostics_preferences_compares_action_rankings_across_draws(tmp_path):
