@@ -300,21 +300,22 @@ def test_a_shield_free_probe_starts_quiet_and_fails_where_the_shield_trips():
     """On an 80 ms loop draw's twin (a training draw), the set (0.8, 1.5, 3) survives a plain
     probe only because the shield trips and caps it; the shield-free probe calls that diverged.
     A set that holds without a trip is scored on the windows after its zero turn."""
+    seed = 219121268  # a teacher draw of adaptive-robust seed 4, probed with its own seed
     cfg, kw = _adaptive(**TINY)
     env = make_env(cfg, kw)
-    env.reset(seed=219121268)
+    env.reset(seed=seed)
     draw = twin(env.last_draw)
     assert draw.topology == "master" and draw.loop_delay_s > 0.07
     acts = {tuple(GRID[ACTION_SETS["grid"][a][1]]): a for a in grid_set_actions("grid")}
     hot, calm = acts[(0.8, 1.5, 3.0)], acts[(0.2, 0.3, 0.2)]
-    by_hand = _held(env, draw, hot, seed=219121268, steps=3, zero_first=0)
+    by_hand = _held(env, draw, hot, seed=seed, steps=3, zero_first=0)
     assert by_hand[-1][1] >= 1  # the shield tripped and the loop survived on backed-off gains
-    assert probe(env, draw, hot, seed=219121268, steps=3) == (True, np.mean([e for e, _ in by_hand]), 3)
-    ok, mm, used = probe(env, draw, hot, seed=219121268, steps=3, shield_free=True)
+    assert probe(env, draw, hot, seed=seed, steps=3) == (True, np.mean([e for e, _ in by_hand]), 3)
+    ok, mm, used = probe(env, draw, hot, seed=seed, steps=3, shield_free=True)
     assert (ok, mm) == (False, float("inf")) and 1 <= used <= 4
-    quiet = _held(env, draw, calm, seed=219121268, steps=4, zero_first=1)
+    quiet = _held(env, draw, calm, seed=seed, steps=4, zero_first=1)
     assert quiet[-1][1] == 0 and quiet[0][0] < 1e-3  # no trip; the zero turn holds still
-    assert probe(env, draw, calm, seed=219121268, steps=3, shield_free=True) == (
+    assert probe(env, draw, calm, seed=seed, steps=3, shield_free=True) == (
         True, np.mean([e for e, _ in quiet[1:]]), 4)
 
 
