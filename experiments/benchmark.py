@@ -27,7 +27,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   (preset ``adaptive-dagger``), stopped after it; ``drl-robust-only``: the teacher with labels
   that also hold on each draw's frictionless twin (preset ``adaptive-robust``), stopped after
   it; ``drl-shield-free-only``: such labels that must also hold without the stability shield
-  (preset ``adaptive-shield-free``), stopped after its teacher; ``drl-paper``: the paper's
+  (preset ``adaptive-shield-free``), stopped after its teacher; ``drl-perturbed-only``: those
+  labels demonstrated from perturbed starts too (preset ``adaptive-perturbed``), stopped after
+  its teacher; ``drl-paper``: the paper's
   agent),
   evaluated as deployed (the live tuner in the tuner node).
 
@@ -320,6 +322,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-dagger-only": "adaptive-dagger-only",
                    "drl-robust-only": "adaptive-robust-only",
                    "drl-shield-free-only": "adaptive-shield-free-only",
+                   "drl-perturbed-only": "adaptive-perturbed-only",
                    "drl-paper": "paper"}
 
 

@@ -27,6 +27,7 @@ from tuner.drl.teacher import (
     best_set,
     demonstrate,
     grid_set_actions,
+    perturbed_starts,
     probe,
     ranked_sets,
     robust_set,
@@ -333,6 +334,35 @@ def test_shield_free_labels_come_from_shield_free_probes_and_count_their_zero_tu
     assert plain != (ranked, used)
 
 
+def test_perturbed_starts_demonstrate_the_label_from_gains_it_never_shows():
+    """Each perturbed start holds another grid set for its first k turns (not stored), then
+    demonstrates the label from the state that left; its steps are counted with the teacher's."""
+    cfg, env, agent, info, row, draw = _taught(teacher_random_roll_ins=2)
+    table, acts = ACTION_SETS["grid"], grid_set_actions("grid")
+    action_of = {tuple(GRID[table[a][1]]): a for a in acts}
+    label = action_of[tuple(row["best"])]
+    assert [p[0] for p in row["perturbed"]] == [k for k, _ in
+                                                 next(perturbed_starts(4, cfg, len(acts)))]
+    probes = sum(probe(env, draw, a, seed=row["seed"], steps=1)[2] for a in acts)
+    assert info["env_steps"] == probes + row["demo_steps"] + sum(p[2] for p in row["perturbed"])
+    n = len(agent.demos)
+    assert n == row["demo_steps"] + sum(cfg.steps - k for k, _, _ in row["perturbed"])
+    assert set(agent.demos.actions[:n].tolist()) == {label}  # only the label is demonstrated
+    start = row["demo_steps"]
+    for k, gains, m in row["perturbed"]:
+        other = action_of[tuple(gains)]
+        assert other != label and 1 <= k <= cfg.zero_first + 1 and m == cfg.steps
+        obs, i0 = env.reset(seed=row["seed"], options={"draw": draw})
+        state = agent.new_state()
+        state.begin(obs, i0["gains"])
+        for _ in range(k):
+            state.observe(other, env.step(other)[0])
+        assert np.array_equal(agent.demos.states[start], state.stack())  # where the set left it
+        start += cfg.steps - k
+    plain = DqnAgent(replace(cfg, teacher_random_roll_ins=0), EnvSpec.from_env(env), seed=4)
+    assert "perturbed" not in teach(plain, env, seed=4)["draws"][0]
+
+
 def test_training_with_a_teacher_keeps_its_steps_apart_and_records_them(tmp_path):
     """The env-step budget is the agent's own; the teacher's steps are recorded with the policy;
     the same seed gives the same weights; a given agent (fine-tuning) is not taught again."""
@@ -367,6 +397,7 @@ def test_training_without_a_teacher_records_none(tmp_path):
     ({"teacher_twin_steps": -1}, r"teacher_twin_steps = -1: expected an integer >= 0"),
     ({"teacher_twin_candidates": 0}, r"teacher_twin_candidates = 0: expected an integer >= 1"),
     ({"teacher_shield_free": 1}, r"teacher_shield_free = 1: expected a bool"),
+    ({"teacher_random_roll_ins": -1}, r"teacher_random_roll_ins = -1: expected an integer \[0, 100\]"),
 ])
 def test_teacher_settings_are_validated(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -374,10 +405,11 @@ def test_teacher_settings_are_validated(kw, match):
 
 
 @pytest.mark.parametrize("preset", ["adaptive-teacher", "adaptive-dagger", "adaptive-robust",
-                                    "adaptive-shield-free"])
+                                    "adaptive-shield-free", "adaptive-perturbed"])
 def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
     c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS[preset])
-    episodes = 1 + c.teacher_dagger_rounds * c.teacher_dagger_switch  # per draw, at most
+    # per draw, at most: the plain demonstration, the perturbed starts, DAgger's
+    episodes = 1 + c.teacher_random_roll_ins + c.teacher_dagger_rounds * c.teacher_dagger_switch
     quiet = int(c.teacher_shield_free)  # each probe's zero turn
     twin_probes = c.teacher_twin_candidates * (c.teacher_twin_steps + quiet) * bool(c.teacher_twin_steps)
     teacher_max = c.teacher_draws * (len(grid_set_actions(c.actions)) * (c.teacher_probe_steps + quiet)

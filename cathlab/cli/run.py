@@ -300,8 +300,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "steps (15,000), or the adaptive one taught first by the best held "
                          "grid set per training draw (adaptive-teacher), with DAgger's "
                          "aggregation (adaptive-dagger), with labels that also hold on each "
-                         "draw's frictionless twin (adaptive-robust), or with such labels that "
-                         "must also hold without the stability shield (adaptive-shield-free)")
+                         "draw's frictionless twin (adaptive-robust), with such labels that "
+                         "must also hold without the stability shield (adaptive-shield-free), "
+                         "or with those and demonstrations from perturbed starts "
+                         "(adaptive-perturbed)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

@@ -114,6 +114,12 @@ class DrlConfig:
             starts with one zero-setpoint turn, and one on which the shield trips counts as
             diverged (:func:`tuner.drl.teacher.probe`; off: a probe scores whatever gains the
             shield left).
+        teacher_random_roll_ins: extra demonstration episodes per taught draw, each starting
+            from gains the label never shows (:func:`tuner.drl.teacher.teach`): one grid set other
+            than the label, drawn at random, is held for the first k turns (k uniform in
+            1 .. ``zero_first`` + 1: the quiet turns and the first tracking window), then the
+            label is demonstrated from the state it left (0: none; DART-style noise injection,
+            Laskey et al. 2017).
 
     Example:
         >>> DrlConfig(window=8).window
@@ -161,6 +167,7 @@ class DrlConfig:
     teacher_twin_steps: int = 0
     teacher_twin_candidates: int = 6
     teacher_shield_free: bool = False
+    teacher_random_roll_ins: int = 0
 
     def __post_init__(self) -> None:
         # JSON round trips give lists: store tuples so equality and hashing hold
@@ -227,6 +234,7 @@ class DrlConfig:
         _int("teacher_dagger_switch", self.teacher_dagger_switch, 1)
         _int("teacher_twin_steps", self.teacher_twin_steps, 0)
         _int("teacher_twin_candidates", self.teacher_twin_candidates, 1)
+        _int("teacher_random_roll_ins", self.teacher_random_roll_ins, 0, 100)
         if self.teacher_draws and self.actions != "grid":
             raise ValueError(f"DrlConfig.teacher_draws = {self.teacher_draws!r} with actions = "
                              f"{self.actions!r}: the teacher demonstrates grid sets; expected "
@@ -341,3 +349,12 @@ PRESETS["adaptive-robust"] = replace(PRESETS["adaptive-teacher"], env_steps=11_1
 #:   result.
 PRESETS["adaptive-shield-free"] = replace(PRESETS["adaptive-robust"], env_steps=10_272,
                                           teacher_shield_free=True)
+#: * ``adaptive-perturbed``: ``adaptive-shield-free`` with three perturbed starts per taught draw
+#:   (``teacher_random_roll_ins``: a random other grid set held for the first 1-11 turns, then the
+#:   label; at most 16 x 3 x 50 = 2 400 env steps more, 12 128 for the teacher), and 7 872 env
+#:   steps of its own, so the two budgets add to at most 20 000. Why: ``adaptive-shield-free``
+#:   seed 4 keeps a wrong first pick (a kp 10 set on loop draws) because its demonstrations only
+#:   ever show the label's own gains in view (the teacher module's docstring; greedy rollouts on
+#:   fresh ``[train]`` draws, not held out). Set from that check, before any result.
+PRESETS["adaptive-perturbed"] = replace(PRESETS["adaptive-shield-free"], env_steps=7_872,
+                                        teacher_random_roll_ins=3)

@@ -36,6 +36,19 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
 2. **Demonstrate.** An ordinary training episode on the draw (the env's start gains and zero
    turns) in which the best set is commanded at every step; its n-step transitions go to
    :attr:`DqnAgent.demos`, which the replay never overwrites.
+
+   **Perturbed starts, optional** (``teacher_random_roll_ins`` = R > 0; DART, Laskey et al.,
+   CoRL 2017, injects noise into the supervisor for the same reason). R more episodes on the
+   draw, each holding a random grid set other than the label for its first k turns (k uniform
+   in 1 .. ``zero_first`` + 1, :func:`perturbed_starts`), then demonstrating the label from the
+   state that left. Why: a plain demonstration holds the label from the first turn, so after
+   that turn the commanded gains in view always equal the label, and the policy can learn to
+   keep whatever gains it sees instead of reading the plant and link. Its first turn is blind
+   (every draw starts from the same state), and from a wrong first pick it keeps that pick:
+   ``adaptive-shield-free`` seed 4, greedy on 33 fresh loop draws of the ``[train]``
+   distribution (not held out), ends 15 of them past 2 mm, and 5 of its own 8 taught loop
+   draws; in 8 of those 20 it picked a kp 10 set on the first turn and held it into the first
+   tracking window, and in 10 more it moved to one later.
 3. **Pre-train.** ``pretrain_steps`` gradient steps on the demonstrations alone, TD plus the
    large-margin loss (:func:`tuner.drl.agent.margin_loss`); then the agent trains as usual
    with ``demo_batch`` demonstrations in every minibatch.
@@ -58,6 +71,7 @@ of :class:`cathlab.env.PidTuningEnv`.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import replace
 from typing import Any
 
@@ -161,19 +175,23 @@ def robust_set(env: Any, draw: Any, ranked: list[tuple[float, int]], *, seed: in
 
 
 def demonstrate(agent: DqnAgent, env: Any, action: int, *, seed: int, draw: Any,
-                roll_in: int = 0) -> int:
+                roll_in: int = 0, roll_in_action: int | None = None) -> int:
     """One training episode on ``draw`` commanding ``action`` at every step, stored as
     demonstrations; returns its env steps. With ``roll_in = k`` the agent's greedy policy acts
     for the first ``k`` steps (not stored) and ``action`` is demonstrated from the state it
-    reached (DAgger's states, the teacher's action); an episode that ends during the roll-in
-    stores nothing."""
+    reached (DAgger's states, the teacher's action); ``roll_in_action`` is commanded in those
+    steps instead of the agent's choice (a perturbed start, the module docstring's 2.). An
+    episode that ends during the roll-in stores nothing."""
     obs, info = env.reset(seed=seed, options={"draw": draw})
     state = agent.new_state()
     state.begin(obs, info["gains"])
     steps = 0
     for t in range(agent.config.steps):
         s = state.stack()
-        a = agent.greedy(s, state.mask()) if t < roll_in else action
+        if t >= roll_in:
+            a = action
+        else:
+            a = agent.greedy(s, state.mask()) if roll_in_action is None else roll_in_action
         obs, r, terminated, truncated, _ = env.step(a)
         steps += 1
         state.observe(a, obs)
@@ -183,6 +201,29 @@ def demonstrate(agent: DqnAgent, env: Any, action: int, *, seed: int, draw: Any,
             break
     agent.end_demonstration()
     return steps
+
+
+def perturbed_starts(seed: int, config: Any, sets: int) -> Iterator[list[tuple[int, int]]]:
+    """Per taught draw, the ``config.teacher_random_roll_ins`` perturbed starts of an agent seeded
+    ``seed``: ``(k, j)``, hold the ``j``-th grid set other than the label (of ``sets - 1``) for
+    the first ``k`` turns, k uniform in 1 .. ``zero_first`` + 1 (each shorter than an episode).
+    A stream of its own (the teacher's draws and the agent's exploration are untouched).
+
+    Example:
+        >>> from tuner.drl.config import DrlConfig
+        >>> cfg = DrlConfig(actions="grid", steps=50, zero_first=10, teacher_random_roll_ins=3)
+        >>> starts = perturbed_starts(0, cfg, 48)
+        >>> first = next(starts)
+        >>> len(first), all(1 <= k <= 11 and 0 <= j < 47 for k, j in first)
+        (3, True)
+        >>> next(perturbed_starts(0, cfg, 48)) == first, next(perturbed_starts(1, cfg, 48)) == first
+        (True, False)
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(3,)))
+    last = max(1, min(config.zero_first + 1, config.steps - 1))
+    while True:
+        yield [(int(rng.integers(1, last + 1)), int(rng.integers(sets - 1)))
+               for _ in range(config.teacher_random_roll_ins)]
 
 
 def teacher_seeds(seed: int, count: int) -> list[int]:
@@ -219,8 +260,12 @@ def max_env_steps(config: Any) -> int:
         >>> max_env_steps(DrlConfig(**{**cfg.to_dict(), "teacher_twin_steps": 20,
         ...                            "teacher_shield_free": True}))  # a zero turn per probe
         9728
+        >>> max_env_steps(DrlConfig(**{**cfg.to_dict(), "teacher_twin_steps": 20,
+        ...                            "teacher_shield_free": True,
+        ...                            "teacher_random_roll_ins": 3}))  # 3 more episodes a draw
+        12128
     """
-    episodes = 1 + config.teacher_dagger_rounds * len(roll_ins(config))
+    episodes = 1 + config.teacher_random_roll_ins + config.teacher_dagger_rounds * len(roll_ins(config))
     sets = len(grid_set_actions(config.actions))
     quiet = 1 if config.teacher_shield_free else 0  # a probe's zero turn (probe's shield_free)
     probes = sets * (config.teacher_probe_steps + quiet)
@@ -240,7 +285,9 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
     if not actions:
         raise ValueError(f"the teacher needs grid set actions; DrlConfig.actions = {cfg.actions!r}")
     turns = roll_ins(cfg)
-    episodes = 1 + cfg.teacher_dagger_rounds * len(turns)  # demonstrations per draw at most
+    # demonstrations per draw at most: the plain one, the perturbed starts, DAgger's
+    episodes = 1 + cfg.teacher_random_roll_ins + cfg.teacher_dagger_rounds * len(turns)
+    starts = perturbed_starts(agent.seed, cfg, len(actions))
     agent.demos = ReplayBuffer(max(1, cfg.teacher_draws * cfg.steps * episodes), window=cfg.window,
                                n_features=cfg.n_features, n_actions=cfg.n_actions)
     table = ACTION_SETS[cfg.actions]
@@ -267,8 +314,16 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
         n = 0  # no survivor: no demonstration on this draw
         if a is not None:
             n = demonstrate(agent, env, a, seed=s, draw=draw)
-            env_steps += n
             row.update(best=list(GRID[table[a][1]]), best_mm=mm, demo_steps=n)
+            if cfg.teacher_random_roll_ins:  # perturbed starts (module docstring, 2.)
+                row["perturbed"] = []
+                for k, j in next(starts):
+                    other = [x for x in actions if x != a][j]
+                    m = demonstrate(agent, env, a, seed=s, draw=draw, roll_in=k,
+                                    roll_in_action=other)
+                    row["perturbed"].append([k, list(GRID[table[other][1]]), m])
+                    n += m
+            env_steps += n
             taught.append((s, draw, a))
         rows.append(row)
         if progress is not None:
