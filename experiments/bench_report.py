@@ -259,20 +259,27 @@ def paired(rows: list[dict[str, Any]], method: str, against: str = "zn",
     """``method`` against ``against``, paired across conditions x training seeds (each pair a
     condition and one policy, its error the mean over evaluation seeds; never setpoints):
     geometric-mean ratio with a 95 % bootstrap CI over the pairs, the Wilcoxon signed-rank
-    test of the log ratios, and the wins. ``None`` without pairs."""
+    test of the log ratios, and the wins. Against a fixed method the baseline is its mean over
+    evaluation seeds; against another learned method, policy k meets that method's policy k
+    (the same training seed, so the same teacher draws), and seeds only one of them has are left
+    out. ``None`` without pairs."""
     from scipy.stats import wilcoxon
 
     by = _by(rows)
     logs = []
     for cells in by.values():
-        base = [_f(r, "final_error_mm") for r in cells.get(against, [])]
-        if not base:
+        if not cells.get(against):
             continue
-        b = float(np.mean(base))
+        base: dict[str, list[float]] = defaultdict(list)
+        for r in cells[against]:
+            base[r["train_seed"] if against not in FIXED else ""].append(_f(r, "final_error_mm"))
         per: dict[str, list[float]] = defaultdict(list)
         for r in cells.get(method, []):
             per[r["train_seed"]].append(_f(r, "final_error_mm"))
-        logs += [math.log(max(float(np.mean(v)), 1e-9) / max(b, 1e-9)) for v in per.values()]
+        for ts, v in per.items():
+            b = base.get(ts if against not in FIXED else "")
+            if b:
+                logs.append(math.log(max(float(np.mean(v)), 1e-9) / max(float(np.mean(b)), 1e-9)))
     if not logs:
         return None
     d = np.array(logs)

@@ -104,6 +104,20 @@ def test_pairs_are_conditions_by_training_seeds_not_runs():
     assert 0 < pr["wilcoxon_p"] <= 1
 
 
+def test_two_learned_methods_are_paired_by_training_seed():
+    """Against another learned method, seed k meets that method's seed k (the same teacher
+    draws), not its mean over seeds, so A against B is the reciprocal of B against A."""
+    a = {(c, ts): 0.001 * (ts + 1) for c in ("nominal", "mass_x2") for ts in range(3)}
+    b = {(c, ts): 0.002 if ts < 2 else 1.0 for c in ("nominal", "mass_x2") for ts in range(3)}
+    rows = _rows(a) + [dict(r, method="drl-b") for r in _rows(b) if r["method"] == "drl"]
+    ab, ba = paired(rows, "drl", "drl-b"), paired(rows, "drl-b", "drl")
+    assert ab["pairs"] == ba["pairs"] == 6
+    assert ab["geo_ratio"] == pytest.approx(1 / ba["geo_ratio"])
+    # per seed 0.001/0.002, 0.002/0.002, 0.003/1.0 (the mean over b's seeds would be 0.335)
+    assert ab["geo_ratio"] == pytest.approx((0.5 * 1.0 * 0.003) ** (1 / 3))
+    assert ab["wins"] == 6 and ba["wins"] == 2  # ties count as wins both ways
+
+
 def test_seed_table_names_each_policy_and_its_stability():
     drl = {(c, ts): 0.005 for c in ("nominal", "mass_x2") for ts in range(3)}
     table = seed_table(_rows(drl, unstable=(("nominal", 2),)))
