@@ -29,7 +29,8 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   it; ``drl-shield-free-only``: such labels that must also hold without the stability shield
   (preset ``adaptive-shield-free``), stopped after its teacher; ``drl-perturbed-only``: those
   labels demonstrated from perturbed starts too (preset ``adaptive-perturbed``), stopped after
-  its teacher; ``drl-paper``: the paper's
+  its teacher; ``drl-shield-free-32-only``: the shield-free labels on 32 teacher draws instead
+  of 16 (preset ``adaptive-shield-free-32``), stopped after its teacher; ``drl-paper``: the paper's
   agent),
   evaluated as deployed (the live tuner in the tuner node).
 
@@ -323,6 +324,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-robust-only": "adaptive-robust-only",
                    "drl-shield-free-only": "adaptive-shield-free-only",
                    "drl-perturbed-only": "adaptive-perturbed-only",
+                   "drl-shield-free-32-only": "adaptive-shield-free-32-only",
                    "drl-paper": "paper"}
 
 

@@ -302,8 +302,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "aggregation (adaptive-dagger), with labels that also hold on each "
                          "draw's frictionless twin (adaptive-robust), with such labels that "
                          "must also hold without the stability shield (adaptive-shield-free), "
-                         "or with those and demonstrations from perturbed starts "
-                         "(adaptive-perturbed)")
+                         "with those and demonstrations from perturbed starts "
+                         "(adaptive-perturbed), or taught on 32 draws instead of 16 "
+                         "(adaptive-shield-free-32)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

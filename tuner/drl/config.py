@@ -358,3 +358,13 @@ PRESETS["adaptive-shield-free"] = replace(PRESETS["adaptive-robust"], env_steps=
 #:   fresh ``[train]`` draws, not held out). Set from that check, before any result.
 PRESETS["adaptive-perturbed"] = replace(PRESETS["adaptive-shield-free"], env_steps=7_872,
                                         teacher_random_roll_ins=3)
+#: * ``adaptive-shield-free-32``: ``adaptive-shield-free`` taught on 32 draws instead of 16 (its
+#:   first 16 are the same draws; at most 32 x 608 = 19 456 env steps for the teacher), and 544
+#:   env steps of its own, so the two budgets add to at most 20 000. Why: its 16 draws give a
+#:   seed 3-9 loop labels (seed 0: 3 of its 6 loop draws have no set that survives), and the
+#:   policy fails on fresh loop draws of the ``[train]`` distribution too, not only on the
+#:   held-out loops (seeds 0 and 4: 22 and 15 of 33 past 2 mm). Set after the held-out
+#:   benchmark of ``adaptive-shield-free`` and ``adaptive-perturbed`` and that training-draw
+#:   check, before any result of its own.
+PRESETS["adaptive-shield-free-32"] = replace(PRESETS["adaptive-shield-free"], env_steps=544,
+                                             teacher_draws=32)
