@@ -355,7 +355,9 @@ PRESETS["adaptive-shield-free"] = replace(PRESETS["adaptive-robust"], env_steps=
 #:   steps of its own, so the two budgets add to at most 20 000. Why: ``adaptive-shield-free``
 #:   seed 4 keeps a wrong first pick (a kp 10 set on loop draws) because its demonstrations only
 #:   ever show the label's own gains in view (the teacher module's docstring; greedy rollouts on
-#:   fresh ``[train]`` draws, not held out). Set from that check, before any result.
+#:   fresh ``[train]`` draws, not held out). Set from that check, before any result. Measured
+#:   (README): its error is 1.40 times ``adaptive-shield-free``'s and its loops are no better,
+#:   so it stays as an ablation.
 PRESETS["adaptive-perturbed"] = replace(PRESETS["adaptive-shield-free"], env_steps=7_872,
                                         teacher_random_roll_ins=3)
 #: * ``adaptive-shield-free-32``: ``adaptive-shield-free`` taught on 32 draws instead of 16 (its
