@@ -265,6 +265,9 @@ def paired(rows: list[dict[str, Any]], method: str, against: str = "zn",
     out. ``None`` without pairs."""
     from scipy.stats import wilcoxon
 
+    def seed_of(train_seed: str) -> str:  # a fixed baseline has one error per condition
+        return "" if against in FIXED else train_seed
+
     by = _by(rows)
     logs = []
     for cells in by.values():
@@ -272,12 +275,12 @@ def paired(rows: list[dict[str, Any]], method: str, against: str = "zn",
             continue
         base: dict[str, list[float]] = defaultdict(list)
         for r in cells[against]:
-            base[r["train_seed"] if against not in FIXED else ""].append(_f(r, "final_error_mm"))
+            base[seed_of(r["train_seed"])].append(_f(r, "final_error_mm"))
         per: dict[str, list[float]] = defaultdict(list)
         for r in cells.get(method, []):
             per[r["train_seed"]].append(_f(r, "final_error_mm"))
         for ts, v in per.items():
-            b = base.get(ts if against not in FIXED else "")
+            b = base.get(seed_of(ts))
             if b:
                 logs.append(math.log(max(float(np.mean(v)), 1e-9) / max(float(np.mean(b)), 1e-9)))
     if not logs:

@@ -245,6 +245,12 @@ def roll_ins(config: Any) -> list[int]:
     return list(range(1, min(config.teacher_dagger_switch, config.steps - 1) + 1))
 
 
+def demonstrations_per_draw(config: Any) -> int:
+    """The most demonstration episodes :func:`teach` runs on one draw: the plain one, the
+    perturbed starts and one per roll-in and DAgger round."""
+    return 1 + config.teacher_random_roll_ins + config.teacher_dagger_rounds * len(roll_ins(config))
+
+
 def max_env_steps(config: Any) -> int:
     """The most env steps :func:`teach` can take for ``config`` (unstable probes and episodes end
     early, so it usually takes fewer): per draw, every grid set probed, the candidates probed on
@@ -265,7 +271,7 @@ def max_env_steps(config: Any) -> int:
         ...                            "teacher_random_roll_ins": 3}))  # 3 more episodes a draw
         12128
     """
-    episodes = 1 + config.teacher_random_roll_ins + config.teacher_dagger_rounds * len(roll_ins(config))
+    episodes = demonstrations_per_draw(config)
     sets = len(grid_set_actions(config.actions))
     quiet = 1 if config.teacher_shield_free else 0  # a probe's zero turn (probe's shield_free)
     probes = sets * (config.teacher_probe_steps + quiet)
@@ -285,8 +291,7 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
     if not actions:
         raise ValueError(f"the teacher needs grid set actions; DrlConfig.actions = {cfg.actions!r}")
     turns = roll_ins(cfg)
-    # demonstrations per draw at most: the plain one, the perturbed starts, DAgger's
-    episodes = 1 + cfg.teacher_random_roll_ins + cfg.teacher_dagger_rounds * len(turns)
+    episodes = demonstrations_per_draw(cfg)
     starts = perturbed_starts(agent.seed, cfg, len(actions))
     agent.demos = ReplayBuffer(max(1, cfg.teacher_draws * cfg.steps * episodes), window=cfg.window,
                                n_features=cfg.n_features, n_actions=cfg.n_actions)
@@ -317,8 +322,9 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
             row.update(best=list(GRID[table[a][1]]), best_mm=mm, demo_steps=n)
             if cfg.teacher_random_roll_ins:  # perturbed starts (module docstring, 2.)
                 row["perturbed"] = []
+                others = [x for x in actions if x != a]
                 for k, j in next(starts):
-                    other = [x for x in actions if x != a][j]
+                    other = others[j]
                     m = demonstrate(agent, env, a, seed=s, draw=draw, roll_in=k,
                                     roll_in_action=other)
                     row["perturbed"].append([k, list(GRID[table[other][1]]), m])
