@@ -30,8 +30,10 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   (preset ``adaptive-shield-free``), stopped after its teacher; ``drl-perturbed-only``: those
   labels demonstrated from perturbed starts too (preset ``adaptive-perturbed``), stopped after
   its teacher; ``drl-shield-free-32-only``: the shield-free labels on 32 teacher draws instead
-  of 16 (preset ``adaptive-shield-free-32``), stopped after its teacher; ``drl-paper``: the paper's
-  agent),
+  of 16 (preset ``adaptive-shield-free-32``), stopped after its teacher;
+  ``drl-shield-free-dagger-only``: the shield-free labels with DAgger roll-ins through the blind
+  turns (preset ``adaptive-shield-free-dagger``), stopped after its teacher; ``drl-paper``: the
+  paper's agent),
   evaluated as deployed (the live tuner in the tuner node).
 
 ``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
@@ -325,6 +327,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-shield-free-only": "adaptive-shield-free-only",
                    "drl-perturbed-only": "adaptive-perturbed-only",
                    "drl-shield-free-32-only": "adaptive-shield-free-32-only",
+                   "drl-shield-free-dagger-only": "adaptive-shield-free-dagger-only",
                    "drl-paper": "paper"}
 
 

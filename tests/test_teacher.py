@@ -27,6 +27,7 @@ from tuner.drl.teacher import (
     best_set,
     demonstrate,
     grid_set_actions,
+    max_env_steps,
     perturbed_starts,
     probe,
     ranked_sets,
@@ -243,6 +244,39 @@ def test_teaching_with_dagger_adds_the_roll_in_demonstrations_and_counts_their_s
     assert "dagger" not in teach(plain, env, seed=4)  # the record of the plain teacher is as it was
 
 
+def test_a_dagger_horizon_ends_each_roll_in_demonstration_that_many_turns_after_the_switch():
+    """``horizon = h``: the roll-in's k turns, then h demonstrated turns, and the episode stops;
+    those h demonstrations are the first h of the whole-episode one from the same roll-in."""
+    cfg, kw = _adaptive(**{**TINY, "steps": 6})
+    env = make_env(cfg, kw)
+    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
+    env.reset(seed=21)
+    draw = env.last_draw
+    teacher = grid_set_actions("grid")[5]
+
+    def demos(horizon):
+        agent.demos = ReplayBuffer(cfg.steps, window=cfg.window, n_features=cfg.n_features,
+                                   n_actions=cfg.n_actions)
+        n = demonstrate(agent, env, teacher, seed=21, draw=draw, roll_in=2, horizon=horizon)
+        return n, agent.demos.states[:len(agent.demos)].copy(), agent.demos.rewards[:len(agent.demos)].copy()
+
+    n_all, states_all, _ = demos(0)
+    n_two, states_two, rewards_two = demos(2)
+    assert (n_all, len(states_all)) == (6, 4) and (n_two, len(states_two)) == (4, 2)
+    assert np.array_equal(states_two, states_all[:2])
+    assert np.all(np.isfinite(rewards_two))
+    assert demos(10)[0] == 6  # a horizon past the episode's end: the whole episode
+
+
+def test_teaching_with_a_dagger_horizon_counts_only_the_turns_it_takes():
+    cfg, env, agent, info, row, draw = _taught(steps=6, teacher_dagger_rounds=1,
+                                               teacher_dagger_switch=3, teacher_dagger_horizon=2)
+    (rnd,) = info["dagger"]
+    assert rnd["env_steps"] == (1 + 2) + (2 + 2) + (3 + 2)  # roll-ins of 1, 2 and 3 turns
+    assert len(agent.demos) == rnd["demonstrations"] == row["demo_steps"] + 3 * 2
+    assert max_env_steps(cfg) - max_env_steps(replace(cfg, teacher_dagger_rounds=0)) == 12
+
+
 def test_robust_labels_are_the_best_sets_that_also_hold_on_the_frictionless_twin():
     """The label is, of the draw's best candidates, the least worse-of-draw-and-twin error,
     the twin being the draw without friction; the twin probes are counted."""
@@ -394,6 +428,7 @@ def test_training_without_a_teacher_records_none(tmp_path):
     ({"teacher_probe_steps": 0}, r"teacher_probe_steps = 0: expected an integer >= 1"),
     ({"teacher_dagger_rounds": -1}, r"teacher_dagger_rounds = -1: expected an integer >= 0"),
     ({"teacher_dagger_switch": 0}, r"teacher_dagger_switch = 0: expected an integer >= 1"),
+    ({"teacher_dagger_horizon": -1}, r"teacher_dagger_horizon = -1: expected an integer >= 0"),
     ({"teacher_twin_steps": -1}, r"teacher_twin_steps = -1: expected an integer >= 0"),
     ({"teacher_twin_candidates": 0}, r"teacher_twin_candidates = 0: expected an integer >= 1"),
     ({"teacher_shield_free": 1}, r"teacher_shield_free = 1: expected a bool"),
@@ -406,16 +441,20 @@ def test_teacher_settings_are_validated(kw, match):
 
 @pytest.mark.parametrize("preset", ["adaptive-teacher", "adaptive-dagger", "adaptive-robust",
                                     "adaptive-shield-free", "adaptive-perturbed",
-                                    "adaptive-shield-free-32"])
+                                    "adaptive-shield-free-32", "adaptive-shield-free-dagger"])
 def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
     c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS[preset])
-    # per draw, at most: the plain demonstration, the perturbed starts, DAgger's
-    episodes = 1 + c.teacher_random_roll_ins + c.teacher_dagger_rounds * c.teacher_dagger_switch
+    # per draw, at most: the plain demonstration, the perturbed starts, DAgger's roll-ins (each
+    # a whole episode, or its k turns and the horizon's)
+    turns = [min(c.steps, k + c.teacher_dagger_horizon) if c.teacher_dagger_horizon else c.steps
+             for k in range(1, c.teacher_dagger_switch + 1)]
+    episodes = 1 + c.teacher_random_roll_ins
     quiet = int(c.teacher_shield_free)  # each probe's zero turn
     twin_probes = c.teacher_twin_candidates * (c.teacher_twin_steps + quiet) * bool(c.teacher_twin_steps)
     teacher_max = c.teacher_draws * (len(grid_set_actions(c.actions)) * (c.teacher_probe_steps + quiet)
-                                     + twin_probes + episodes * c.steps)
-    assert c.env_steps + teacher_max <= 20_000
+                                     + twin_probes + episodes * c.steps
+                                     + c.teacher_dagger_rounds * sum(turns))
+    assert c.env_steps + teacher_max <= 20_000 and teacher_max == max_env_steps(c)
 
 
 def test_teacher_bench_quick_prints_its_ratio():

@@ -303,8 +303,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "draw's frictionless twin (adaptive-robust), with such labels that "
                          "must also hold without the stability shield (adaptive-shield-free), "
                          "with those and demonstrations from perturbed starts "
-                         "(adaptive-perturbed), or taught on 32 draws instead of 16 "
-                         "(adaptive-shield-free-32)")
+                         "(adaptive-perturbed), taught on 32 draws instead of 16 "
+                         "(adaptive-shield-free-32), or with DAgger roll-ins through the "
+                         "blind turns (adaptive-shield-free-dagger)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

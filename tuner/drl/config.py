@@ -106,6 +106,9 @@ class DrlConfig:
             policy reached; ``pretrain_steps`` more gradient steps follow each round.
         teacher_dagger_switch: the last tuning turn at which a DAgger roll-in hands over to the
             teacher (so ``teacher_dagger_switch`` roll-ins per draw and round).
+        teacher_dagger_horizon: tuning turns demonstrated after a DAgger roll-in hands over, after
+            which that episode stops (0: to the episode's end). The states a roll-in adds are the
+            first few after the switch; later ones repeat the plain demonstration's.
         teacher_twin_steps: tracking windows the best sets of a draw are also held for on its
             frictionless twin, to pick a label that holds on both (0: off, the best set on the
             draw is the label; :func:`tuner.drl.teacher.robust_set`).
@@ -164,6 +167,7 @@ class DrlConfig:
     demo_weight: float = 1.0
     teacher_dagger_rounds: int = 0
     teacher_dagger_switch: int = 3
+    teacher_dagger_horizon: int = 0
     teacher_twin_steps: int = 0
     teacher_twin_candidates: int = 6
     teacher_shield_free: bool = False
@@ -232,6 +236,7 @@ class DrlConfig:
         _num("demo_weight", self.demo_weight, "a weight >= 0", self.demo_weight >= 0)
         _int("teacher_dagger_rounds", self.teacher_dagger_rounds, 0)
         _int("teacher_dagger_switch", self.teacher_dagger_switch, 1)
+        _int("teacher_dagger_horizon", self.teacher_dagger_horizon, 0)
         _int("teacher_twin_steps", self.teacher_twin_steps, 0)
         _int("teacher_twin_candidates", self.teacher_twin_candidates, 1)
         _int("teacher_random_roll_ins", self.teacher_random_roll_ins, 0, 100)
@@ -370,3 +375,19 @@ PRESETS["adaptive-perturbed"] = replace(PRESETS["adaptive-shield-free"], env_ste
 #:   check, before any result of its own.
 PRESETS["adaptive-shield-free-32"] = replace(PRESETS["adaptive-shield-free"], env_steps=544,
                                              teacher_draws=32)
+#: * ``adaptive-shield-free-dagger``: ``adaptive-shield-free`` with two rounds of DAgger roll-ins
+#:   through the blind turns: on every taught draw the taught policy acts for the first k turns,
+#:   k = 1 .. 11 (the 10 zero-setpoint turns and the first tracking window, in which no response
+#:   of the plant is in view), then the label is demonstrated for 5 turns (at most
+#:   2 x 16 x (6 + 7 + ... + 16) = 3 872 env steps more, 13 600 for the teacher), and 6 400 env
+#:   steps of its own, so the two budgets add to at most 20 000. Why: ``adaptive-shield-free``
+#:   seed 4 picks its label on 88 % of the states of its own loop demonstrations (every wrong
+#:   pick in turns 0-10), yet held greedy on its 8 taught loop draws it ends 5 past 2 mm; in 4 of
+#:   them it holds a kp 10 set through the zero turns (its blind first pick, or a switch at
+#:   turn 4) with the loop's latency in view, and the first tracking window diverges. Every
+#:   demonstration shows the label's own gains in view, so keeping the gains in view predicts
+#:   the label, and no demonstration starts from a kp 10 set on a loop draw; ``adaptive-dagger``'s
+#:   roll-ins stop at turn 3. Set from that check on training draws, before any result.
+PRESETS["adaptive-shield-free-dagger"] = replace(
+    PRESETS["adaptive-shield-free"], env_steps=6_400, teacher_dagger_rounds=2,
+    teacher_dagger_switch=11, teacher_dagger_horizon=5)

@@ -175,18 +175,21 @@ def robust_set(env: Any, draw: Any, ranked: list[tuple[float, int]], *, seed: in
 
 
 def demonstrate(agent: DqnAgent, env: Any, action: int, *, seed: int, draw: Any,
-                roll_in: int = 0, roll_in_action: int | None = None) -> int:
+                roll_in: int = 0, roll_in_action: int | None = None, horizon: int = 0) -> int:
     """One training episode on ``draw`` commanding ``action`` at every step, stored as
     demonstrations; returns its env steps. With ``roll_in = k`` the agent's greedy policy acts
     for the first ``k`` steps (not stored) and ``action`` is demonstrated from the state it
     reached (DAgger's states, the teacher's action); ``roll_in_action`` is commanded in those
     steps instead of the agent's choice (a perturbed start, the module docstring's 2.). An
-    episode that ends during the roll-in stores nothing."""
+    episode that ends during the roll-in stores nothing. ``horizon = h > 0`` stops the episode
+    after ``h`` demonstrated steps (its last n-step returns are bootstrapped, as at a
+    truncation)."""
     obs, info = env.reset(seed=seed, options={"draw": draw})
     state = agent.new_state()
     state.begin(obs, info["gains"])
     steps = 0
-    for t in range(agent.config.steps):
+    last = min(agent.config.steps, roll_in + horizon) if horizon else agent.config.steps
+    for t in range(last):
         s = state.stack()
         if t >= roll_in:
             a = action
@@ -251,10 +254,26 @@ def demonstrations_per_draw(config: Any) -> int:
     return 1 + config.teacher_random_roll_ins + config.teacher_dagger_rounds * len(roll_ins(config))
 
 
+def dagger_turns(config: Any) -> list[int]:
+    """The most env steps of each DAgger roll-in episode of one draw and round: the whole episode,
+    or with ``teacher_dagger_horizon`` its k roll-in turns and the horizon's.
+
+    Example:
+        >>> from tuner.drl.config import DrlConfig
+        >>> dagger_turns(DrlConfig(steps=50, teacher_dagger_switch=3))
+        [50, 50, 50]
+        >>> dagger_turns(DrlConfig(steps=50, teacher_dagger_switch=3, teacher_dagger_horizon=5))
+        [6, 7, 8]
+    """
+    h = config.teacher_dagger_horizon
+    return [min(config.steps, k + h) if h else config.steps for k in roll_ins(config)]
+
+
 def max_env_steps(config: Any) -> int:
     """The most env steps :func:`teach` can take for ``config`` (unstable probes and episodes end
     early, so it usually takes fewer): per draw, every grid set probed, the candidates probed on
-    the twin, then one demonstration episode plus one per roll-in and DAgger round.
+    the twin, then one demonstration episode plus one per perturbed start, and per DAgger round
+    its roll-in episodes (:func:`dagger_turns`).
 
     Example:
         >>> from tuner.drl.config import DrlConfig
@@ -271,14 +290,15 @@ def max_env_steps(config: Any) -> int:
         ...                            "teacher_random_roll_ins": 3}))  # 3 more episodes a draw
         12128
     """
-    episodes = demonstrations_per_draw(config)
+    episodes = 1 + config.teacher_random_roll_ins
     sets = len(grid_set_actions(config.actions))
     quiet = 1 if config.teacher_shield_free else 0  # a probe's zero turn (probe's shield_free)
     probes = sets * (config.teacher_probe_steps + quiet)
     if config.teacher_twin_steps:
         probes += min(config.teacher_twin_candidates, sets) * min(config.teacher_twin_steps + quiet,
                                                                   config.steps)
-    return config.teacher_draws * (probes + episodes * config.steps)
+    return config.teacher_draws * (probes + episodes * config.steps
+                                   + config.teacher_dagger_rounds * sum(dagger_turns(config)))
 
 
 def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict[str, Any]:
@@ -340,7 +360,8 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
         used = 0
         for s, draw, a in taught:
             for k in turns:
-                n = demonstrate(agent, env, a, seed=s, draw=draw, roll_in=k)
+                n = demonstrate(agent, env, a, seed=s, draw=draw, roll_in=k,
+                                horizon=cfg.teacher_dagger_horizon)
                 used += n
                 if progress is not None:
                     progress.update(n)
