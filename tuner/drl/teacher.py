@@ -58,7 +58,15 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
    policy reached, and ``pretrain_steps`` more gradient steps follow. Why: the plain
    demonstrations hold the best set from the first turn, so they never show a state the
    policy's own first picks lead to (on a loop draw: kp 10 with the loop's latency in view),
-   and there the policy acts as it learned on the other draws.
+   and there the policy acts as it learned on the other draws. ``teacher_dagger_horizon`` = h
+   stops each roll-in episode h turns after the switch (the states it adds are the first few
+   after it). Roll-ins through the blind turns (``teacher_dagger_switch`` = ``zero_first`` + 1:
+   the zero-setpoint turns and the first tracking window, where no response of the plant is in
+   view) answer a failure the plain demonstrations leave: ``adaptive-shield-free`` seed 4 picks
+   its label on 88 % of its own loop demonstrations' states (every miss in turns 0-10), yet held
+   greedy on its 8 taught loop draws it ends 5 past 2 mm, 4 of them after holding a kp 10 set
+   through the zero turns with the loop's latency in view. With roll-ins of 1-11 turns and a
+   5-turn horizon (``adaptive-shield-free-dagger``) the same seed reaches the end of all 8.
 
 Every env step the teacher takes (probes and demonstrations) is counted in
 ``agent.teacher["env_steps"]``, apart from the agent's own ``agent.steps``: a sample-efficiency
