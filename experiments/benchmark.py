@@ -32,8 +32,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   its teacher; ``drl-shield-free-32-only``: the shield-free labels on 32 teacher draws instead
   of 16 (preset ``adaptive-shield-free-32``), stopped after its teacher;
   ``drl-shield-free-dagger-only``: the shield-free labels with DAgger roll-ins through the blind
-  turns (preset ``adaptive-shield-free-dagger``), stopped after its teacher; ``drl-paper``: the
-  paper's agent),
+  turns (preset ``adaptive-shield-free-dagger``), stopped after its teacher;
+  ``drl-loop-flag-only``: those with a flag of the loop's topology in the observation (preset
+  ``adaptive-loop-flag``), stopped after its teacher; ``drl-paper``: the paper's agent),
   evaluated as deployed (the live tuner in the tuner node).
 
 ``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
@@ -328,6 +329,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-perturbed-only": "adaptive-perturbed-only",
                    "drl-shield-free-32-only": "adaptive-shield-free-32-only",
                    "drl-shield-free-dagger-only": "adaptive-shield-free-dagger-only",
+                   "drl-loop-flag-only": "adaptive-loop-flag-only",
                    "drl-paper": "paper"}
 
 

@@ -19,6 +19,7 @@ from slave import BASE_GAINS, GainBounds, Gains
 from tuner.features import (
     CLIP,
     FEATURE_NAMES,
+    FEATURE_SETS,
     RewardParams,
     fast_converged,
     features_from_observation,
@@ -157,6 +158,40 @@ def test_window_features_stay_finite_and_clipped():
     e = np.array([0.0, 5.0, np.nan, -np.inf])
     f = window_features(e, 0.1, Gains(0.1, 0.1, 0.1), BOUNDS)
     assert np.all(np.isfinite(f)) and np.all(np.abs(f) <= CLIP)
+
+
+def test_the_loop_flag_extends_the_adaptive_set_and_reads_the_loop_latency_threshold():
+    e = np.linspace(0.1, 0.0, 100)
+    base = window_features(e, 0.1, Gains(0.1, 0.1, 0.1), BOUNDS, features="adaptive",
+                           loop_latency_s=0.013)
+    flags = [window_features(e, 0.1, Gains(0.1, 0.1, 0.1), BOUNDS, features="adaptive-loop",
+                             loop_latency_s=lag) for lag in (0.0, 0.0049, 0.005, 0.013, 0.09)]
+    assert FEATURE_SETS["adaptive-loop"] == (*FEATURE_SETS["adaptive"], "loop")
+    assert [float(f[-1]) for f in flags] == [0.0, 0.0, 1.0, 1.0, 1.0]
+    np.testing.assert_array_equal(flags[3][:-1], base)  # the first 16 are the adaptive set's
+
+
+def test_the_loop_flag_in_the_env_is_one_exactly_where_the_pid_sits_beside_the_master():
+    from cathlab.scenario import load_scenario, resolve_scenario
+    from cathlab.training import from_scenario, make_env
+    from tuner.drl.config import PRESETS
+
+    cfg, kw = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS["adaptive-loop-flag"])
+    env = make_env(cfg, {**kw, "randomize": True}, steps=3)
+    seen = set()
+    for seed in range(40):
+        env.reset(seed=seed)
+        draw = env.last_draw
+        obs = env.step(0)[0]  # one zero-setpoint turn: the loop latency is in view
+        assert obs.shape == (17,)
+        if draw.topology == "slave":
+            assert obs[-1] == 0.0, draw
+        elif draw.loop_delay_s >= 0.006:  # (the measured latency is the delay within a sample)
+            assert obs[-1] == 1.0, draw
+        seen.add(draw.topology)
+        if seen == {"master", "slave"} and seed >= 5:
+            break
+    assert seen == {"master", "slave"}
 
 
 # -- determinism and seeding --------------------------------------------------------------------

@@ -50,6 +50,15 @@ link, for a tuner that must adapt to both (the paper's 11 are the ``"paper"`` se
                           the tuner sees from the first window, before any setpoint excites it
 ====  ==================  ======================================================================
 
+The ``"adaptive-loop"`` set appends one more, the topology as a flag a network cannot miss
+(``loop_latency`` is 0.1-0.3 on a 10-30 ms loop, where kp 10 already diverges, and 0 on the
+slave):
+
+====  ==================  ======================================================================
+16    ``loop``            1 when ``loop_latency`` is at least ``LOOP_FLAG_S`` (5 ms: the PID
+                          acts on measurements that crossed the network), else 0
+====  ==================  ======================================================================
+
 Reward (the paper's Eq. 8 with Eq. 9's kernel, ``e`` = |final error| in mm):
 
     r = kappa(e, fastConv) + exp(-e^2 / (2 sigma^2))
@@ -118,6 +127,9 @@ FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "paper": FEATURE_NAMES,
     "adaptive": (*FEATURE_NAMES, "settle", "crossings", "latency", "loss", "loop_latency"),
 }
+FEATURE_SETS["adaptive-loop"] = (*FEATURE_SETS["adaptive"], "loop")
+#: The loop latency (s) from which the ``loop`` flag reads 1.
+LOOP_FLAG_S = 0.005
 #: The latency feature's unit (s): the paper's network delay.
 LATENCY_UNIT_S = 0.1
 #: Every feature is clipped to [-CLIP, CLIP].
@@ -157,7 +169,7 @@ def window_features(
 ) -> np.ndarray:
     """The observation of one window (layout in the module docstring), a new float32 array;
     ``features="adaptive"`` appends settling, oscillation, the link's ``latency_s`` and
-    ``loss`` and the loop's ``loop_latency_s``.
+    ``loss`` and the loop's ``loop_latency_s``; ``"adaptive-loop"`` also the ``loop`` flag.
 
     Example:
         >>> import numpy as np
@@ -194,9 +206,11 @@ def window_features(
         s = 1.0 / scale_mm
         values = [e[-1] * s, float(np.mean(e)) * s, rms * s, absmax * s, e[n // 2] * s,
                   drift * s, overshoot, setpoint_mm * s, *gain_positions(gains, bounds)]
-        if features == "adaptive":
+        if features != "paper":
             values += [*_settle_and_crossings(e, step, min_step_mm),
                        latency_s / LATENCY_UNIT_S, loss, loop_latency_s / LATENCY_UNIT_S]
+        if features == "adaptive-loop":
+            values.append(1.0 if loop_latency_s >= LOOP_FLAG_S else 0.0)
         out = np.array(values, dtype=np.float64)
     np.nan_to_num(out, copy=False, nan=CLIP, posinf=CLIP, neginf=-CLIP)
     np.clip(out, -CLIP, CLIP, out=out)

@@ -304,8 +304,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "must also hold without the stability shield (adaptive-shield-free), "
                          "with those and demonstrations from perturbed starts "
                          "(adaptive-perturbed), taught on 32 draws instead of 16 "
-                         "(adaptive-shield-free-32), or with DAgger roll-ins through the "
-                         "blind turns (adaptive-shield-free-dagger)")
+                         "(adaptive-shield-free-32), with DAgger roll-ins through the "
+                         "blind turns (adaptive-shield-free-dagger), or with those and a flag "
+                         "of the loop's topology in view (adaptive-loop-flag)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

@@ -77,7 +77,8 @@ class DrlConfig:
         double_dqn: Double-DQN targets (off: the paper's Eq. 6 is the plain DQN target).
         torch_threads: CPU threads while training (1: deterministic and polite).
         features: the observation layout (``"paper"``: Eq. 8's window features and the gains;
-            ``"adaptive"``: also settling, oscillation, the link's latency and loss).
+            ``"adaptive"``: also settling, oscillation, the link's latency and loss and the
+            loop's latency; ``"adaptive-loop"``: also a flag of the loop's topology).
         actions: the discrete action set (``"paper"``: one gain by one factor; ``"coarse"``:
             also by three factors at once).
         reward: ``"paper"`` (Eq. 8-9) or ``"log"`` (plus a log-error term below epsilon).
@@ -391,3 +392,13 @@ PRESETS["adaptive-shield-free-32"] = replace(PRESETS["adaptive-shield-free"], en
 PRESETS["adaptive-shield-free-dagger"] = replace(
     PRESETS["adaptive-shield-free"], env_steps=6_400, teacher_dagger_rounds=2,
     teacher_dagger_switch=11, teacher_dagger_horizon=5)
+#: * ``adaptive-loop-flag``: ``adaptive-shield-free-dagger`` with the ``"adaptive-loop"``
+#:   observation: a 0/1 flag of the topology (the loop latency past 5 ms) beside the loop latency
+#:   itself; the same budgets. Why: ``adaptive-shield-free-dagger`` seeds 0, 1, 2 and 4, greedy on
+#:   33 fresh loop draws of the ``[train]`` distribution (not held out), still end 9-10 of them
+#:   past 2 mm (slave-side draws: none of 27); for seed 0, 9 of its 10 have a shield-free robust
+#:   label (the teacher's), and on the 9-26 ms loops it holds a kp 10 set from the first turn to
+#:   the first tracking window, as on the slave, where the loop latency feature reads 0.1-0.3
+#:   against 0. Set from that check, before any held-out result of either preset.
+PRESETS["adaptive-loop-flag"] = replace(PRESETS["adaptive-shield-free-dagger"],
+                                        features="adaptive-loop")
