@@ -262,7 +262,8 @@ def run_tuner(scenario: Scenario, net: NetOptions, rec: RecordOptions, *,
                          sender=sender,
                          state_channel=channel_for(scenario, "slave_to_tuner", scenario.seed,
                                                    _origin(rec)),
-                         seed=scenario.seed, telemetry=tel, time_origin=rec.time_origin)
+                         seed=scenario.seed, telemetry=tel, time_origin=rec.time_origin,
+                         loop=scenario.network.topology == "master")
         stats = run_nodes([node], node.period, stop, duration=duration)
         token.undeclare()
     _emit({"role": "tuner", "id": sender, **node.summary(), **stats})

@@ -135,7 +135,8 @@ def build_stack(scenario: Scenario, *, tuner: Tuner, seed: int | None = None,
     tune = getattr(tuner, "period_s", None) or scenario.tuner.period_s
     tuner_node = TunerNode(tuner, bus, keys, initial={"axial": ctl.axial, "rotation": ctl.rotation},
                            period_s=scenario.tuner.period_s, step_s=tuner_step_s(tune, ctl.dt),
-                           state_channel=ch["slave_to_tuner"], seed=seed, telemetry=telemetry)
+                           state_channel=ch["slave_to_tuner"], seed=seed, telemetry=telemetry,
+                           loop=net_cfg.topology == "master")
     master = MasterNode(source, bus, keys, publish_hz=scenario.master.publish_hz,
                         state_channel=state_to_master, telemetry=telemetry)
     nodes: list[Node] = [master, tuner_node, slave, probe]

@@ -395,6 +395,23 @@ def test_tuner_node_says_when_the_policy_period_overrides_the_configured_one(sma
         in caplog.text
 
 
+@pytest.mark.parametrize("loop", [False, True])
+def test_the_deployed_tuner_sees_the_loop_flag_in_its_reset_observation(loop, tmp_path):
+    """The tuner node tells a DRL tuner its topology before its first pick, as the env's reset
+    observation carries it (``"adaptive-loop"`` features)."""
+    from net import Keys, LocalBus
+    from tuner.node import TunerNode
+
+    cfg = replace(SMALL, features="adaptive-loop")
+    agent, _ = train(cfg, FAST_ENV, seed=1, episodes=1, steps=3, progress=False)
+    t = make_tuner("drl", policy=save_policy(agent, tmp_path / "loop.pt"))
+    node = TunerNode(t, LocalBus(), Keys("p"), initial={"axial": BASE_GAINS, "rotation": BASE_GAINS},
+                     period_s=t.period_s, loop=loop)
+    node.step(0.0)  # the tuner's reset and first pick
+    first = t.state.stack()[-1]
+    assert first.shape == (17,) and first[-1] == float(loop) and first[15] == 0.0
+
+
 def test_drl_tuner_commands_the_envs_gains_step_for_step(learnt, tmp_path):
     agent, _ = learnt
     path = save_policy(agent, tmp_path / "p.pt")

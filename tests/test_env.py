@@ -160,36 +160,43 @@ def test_window_features_stay_finite_and_clipped():
     assert np.all(np.isfinite(f)) and np.all(np.abs(f) <= CLIP)
 
 
-def test_the_loop_flag_extends_the_adaptive_set_and_reads_the_loop_latency_threshold():
+def test_the_loop_flag_extends_the_adaptive_set_with_the_configured_topology():
     e = np.linspace(0.1, 0.0, 100)
     base = window_features(e, 0.1, Gains(0.1, 0.1, 0.1), BOUNDS, features="adaptive",
                            loop_latency_s=0.013)
     flags = [window_features(e, 0.1, Gains(0.1, 0.1, 0.1), BOUNDS, features="adaptive-loop",
-                             loop_latency_s=lag) for lag in (0.0, 0.0049, 0.005, 0.013, 0.09)]
+                             loop_latency_s=0.013, loop=loop) for loop in (False, True)]
     assert FEATURE_SETS["adaptive-loop"] == (*FEATURE_SETS["adaptive"], "loop")
-    assert [float(f[-1]) for f in flags] == [0.0, 0.0, 1.0, 1.0, 1.0]
-    np.testing.assert_array_equal(flags[3][:-1], base)  # the first 16 are the adaptive set's
+    assert [float(f[-1]) for f in flags] == [0.0, 1.0]
+    np.testing.assert_array_equal(flags[1][:-1], base)  # the first 16 are the adaptive set's
 
 
-def test_the_loop_flag_in_the_env_is_one_exactly_where_the_pid_sits_beside_the_master():
+def test_the_loop_flag_is_one_exactly_where_the_pid_sits_beside_the_master_from_the_reset_on():
+    """In the env and in the deployed tuner alike: the reset observation (the first pick's)
+    already carries it, where the measured loop latency still reads 0."""
     from cathlab.scenario import load_scenario, resolve_scenario
+    from cathlab.scenario.train import apply_draw
+    from cathlab.stack import build_stack
     from cathlab.training import from_scenario, make_env
+    from tuner import make_tuner
     from tuner.drl.config import PRESETS
 
     cfg, kw = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS["adaptive-loop-flag"])
     env = make_env(cfg, {**kw, "randomize": True}, steps=3)
     seen = set()
     for seed in range(40):
-        env.reset(seed=seed)
+        first, _ = env.reset(seed=seed)
         draw = env.last_draw
-        obs = env.step(0)[0]  # one zero-setpoint turn: the loop latency is in view
-        assert obs.shape == (17,)
-        if draw.topology == "slave":
-            assert obs[-1] == 0.0, draw
-        elif draw.loop_delay_s >= 0.006:  # (the measured latency is the delay within a sample)
-            assert obs[-1] == 1.0, draw
+        obs = env.step(0)[0]  # one zero-setpoint turn
+        want = float(draw.topology == "master")
+        assert first.shape == obs.shape == (17,)
+        assert first[-1] == obs[-1] == want and first[15] == 0.0, draw
+        tuner = make_tuner("fixed")
+        tuner.loop = None  # a tuner that reads the topology (as the DRL tuner does) is told it
+        node = build_stack(apply_draw(env.scenario, draw), tuner=tuner).tuner
+        assert node.loop is tuner.loop is bool(want)
         seen.add(draw.topology)
-        if seen == {"master", "slave"} and seed >= 5:
+        if seen == {"master", "slave"} and seed >= 3:
             break
     assert seen == {"master", "slave"}
 

@@ -35,6 +35,9 @@ class TuningObservation:
     #: Mean age (s) of the measurement each state reports when it was sent (``t - x_t``): the
     #: networked loop's feedback delay with the PID beside the master, else 0.
     loop_latency_s: float = 0.0
+    #: The PID sits beside the master (``network.topology = "master"``): the loop crosses the
+    #: network. Configuration, not a measurement: known before the first window.
+    loop: bool = False
 
 
 class Tuner(ABC):

@@ -50,13 +50,14 @@ link, for a tuner that must adapt to both (the paper's 11 are the ``"paper"`` se
                           the tuner sees from the first window, before any setpoint excites it
 ====  ==================  ======================================================================
 
-The ``"adaptive-loop"`` set appends one more, the topology as a flag a network cannot miss
-(``loop_latency`` is 0.1-0.3 on a 10-30 ms loop, where kp 10 already diverges, and 0 on the
-slave):
+The ``"adaptive-loop"`` set appends one more, the topology as a flag (``loop_latency`` is
+0.1-0.3 on a 10-30 ms loop, where kp 10 already diverges, against 0 on the slave, and it is
+only measured once a window has run, so a policy's first pick cannot see it):
 
 ====  ==================  ======================================================================
-16    ``loop``            1 when ``loop_latency`` is at least ``LOOP_FLAG_S`` (5 ms: the PID
-                          acts on measurements that crossed the network), else 0
+16    ``loop``            1 when the PID sits beside the master (the configured topology,
+                          :attr:`TuningObservation.loop`: known in the reset observation,
+                          before the first pick), else 0
 ====  ==================  ======================================================================
 
 Reward (the paper's Eq. 8 with Eq. 9's kernel, ``e`` = |final error| in mm):
@@ -128,8 +129,6 @@ FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "adaptive": (*FEATURE_NAMES, "settle", "crossings", "latency", "loss", "loop_latency"),
 }
 FEATURE_SETS["adaptive-loop"] = (*FEATURE_SETS["adaptive"], "loop")
-#: The loop latency (s) from which the ``loop`` flag reads 1.
-LOOP_FLAG_S = 0.005
 #: The latency feature's unit (s): the paper's network delay.
 LATENCY_UNIT_S = 0.1
 #: Every feature is clipped to [-CLIP, CLIP].
@@ -166,10 +165,12 @@ def window_features(
     latency_s: float = 0.0,
     loss: float = 0.0,
     loop_latency_s: float = 0.0,
+    loop: bool = False,
 ) -> np.ndarray:
     """The observation of one window (layout in the module docstring), a new float32 array;
     ``features="adaptive"`` appends settling, oscillation, the link's ``latency_s`` and
-    ``loss`` and the loop's ``loop_latency_s``; ``"adaptive-loop"`` also the ``loop`` flag.
+    ``loss`` and the loop's ``loop_latency_s``; ``"adaptive-loop"`` also the ``loop`` flag (the
+    PID sits beside the master).
 
     Example:
         >>> import numpy as np
@@ -210,7 +211,7 @@ def window_features(
             values += [*_settle_and_crossings(e, step, min_step_mm),
                        latency_s / LATENCY_UNIT_S, loss, loop_latency_s / LATENCY_UNIT_S]
         if features == "adaptive-loop":
-            values.append(1.0 if loop_latency_s >= LOOP_FLAG_S else 0.0)
+            values.append(1.0 if loop else 0.0)
         out = np.array(values, dtype=np.float64)
     np.nan_to_num(out, copy=False, nan=CLIP, posinf=CLIP, neginf=-CLIP)
     np.clip(out, -CLIP, CLIP, out=out)
@@ -255,7 +256,7 @@ def features_from_observation(
     return window_features(obs.errors_mm, obs.setpoint_mm, gains, bounds, scale_mm=scale_mm,
                            min_step_mm=min_step_mm, features=features,
                            latency_s=obs.latency_s, loss=obs.state_loss,
-                           loop_latency_s=obs.loop_latency_s)
+                           loop_latency_s=obs.loop_latency_s, loop=obs.loop)
 
 
 # -- reward (Eq. 8-9) ----------------------------------------------------------------------------

@@ -56,7 +56,7 @@ class TunerNode:
                  period_s: float = 1.0, step_s: float = 0.005, sender: str = "tuner",
                  republish_s: float = 1.0, state_channel: Channel | None = None,
                  seed: int | None = None, telemetry: Telemetry | None = None,
-                 time_origin: float = 0.0) -> None:
+                 time_origin: float = 0.0, loop: bool = False) -> None:
         tune = getattr(tuner, "period_s", None) or period_s
         if not (math.isfinite(tune) and tune > 0):
             raise ValueError(f"period_s = {tune!r}: expected a finite period > 0 s")
@@ -66,6 +66,11 @@ class TunerNode:
             log.warning("tuning period: %s runs every %g s (its own period); the configured "
                         "%g s is not used", type(tuner).__name__, tune, period_s)
         self.tuner = tuner
+        #: The PID sits beside the master (the scenario's topology): carried in every
+        #: observation, and given to a tuner that reads it before its first pick.
+        self.loop = bool(loop)
+        if hasattr(tuner, "loop"):
+            tuner.loop = self.loop
         self.bus = bus
         self.keys = keys
         self.sender = sender
@@ -166,7 +171,8 @@ class TunerNode:
         lag = float(np.mean(self._lags)) if self._lags else 0.0
         obs = TuningObservation(t=now, setpoint_mm=setpoint_mm,
                                 errors_mm=np.array(self._errors, dtype=np.float64), gains=gains,
-                                latency_s=latency, state_loss=loss, loop_latency_s=lag)
+                                latency_s=latency, state_loss=loss, loop_latency_s=lag,
+                                loop=self.loop)
         self._pending = (now, obs)
         return obs
 

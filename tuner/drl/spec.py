@@ -128,10 +128,11 @@ class EnvSpec:
         return features_from_observation(obs, self.bounds, scale_mm=self.error_scale_mm,
                                          min_step_mm=self.min_step_mm, features=self.features)
 
-    def start_observation(self, gains: Any) -> np.ndarray:
-        """The observation of the reset: an all-zero window at the start gains."""
+    def start_observation(self, gains: Any, *, loop: bool = False) -> np.ndarray:
+        """The observation of the reset: an all-zero window at the start gains (``loop``: the PID
+        sits beside the master, for the ``"adaptive-loop"`` set's flag)."""
         return window_features(np.zeros(2), 0.0, gains, self.bounds, scale_mm=self.error_scale_mm,
-                               min_step_mm=self.min_step_mm, features=self.features)
+                               min_step_mm=self.min_step_mm, features=self.features, loop=loop)
 
     def reward(self, errors_mm: np.ndarray) -> tuple[float, bool]:
         """``(reward, unstable)`` of a window, as the env scores it: the Eq. 8-9 reward, or
