@@ -380,7 +380,7 @@ class PidTuningEnv(gym.Env):
         rotation = sc.controller.rotation
         self._last = TuningObservation(t=0.0, setpoint_mm=0.0, errors_mm=np.zeros(2),
                                        gains={"axial": start, "rotation": rotation},
-                                       loop=sc.network.topology == "master")
+                                       loop=self.stack.tuner.loop)
         self._obs = self._features(self._last)
         return self._obs.copy(), {"gains": start, "setpoint_mm": 0.0}
 

@@ -192,7 +192,7 @@ def test_the_loop_flag_is_one_exactly_where_the_pid_sits_beside_the_master_from_
         assert first.shape == obs.shape == (17,)
         assert first[-1] == obs[-1] == want and first[15] == 0.0, draw
         tuner = make_tuner("fixed")
-        tuner.loop = None  # a tuner that reads the topology (as the DRL tuner does) is told it
+        tuner.loop = None  # whatever it held, the node tells the tuner (Tuner.loop) its topology
         node = build_stack(apply_draw(env.scenario, draw), tuner=tuner).tuner
         assert node.loop is tuner.loop is bool(want)
         seen.add(draw.topology)

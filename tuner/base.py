@@ -46,6 +46,9 @@ class Tuner(ABC):
     name = "tuner"
     #: Tuning period this tuner needs (s); ``None`` uses the scenario's ``tuner.period_s``.
     period_s: float | None = None
+    #: The PID sits beside the master: set by the tuner node from its scenario's topology
+    #: before :meth:`reset`, for a tuner that reads it before its first pick.
+    loop: bool = False
 
     @abstractmethod
     def reset(self, gains: dict[str, Gains], *, seed: int | None = None) -> dict[str, Gains]:

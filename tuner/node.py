@@ -67,10 +67,8 @@ class TunerNode:
                         "%g s is not used", type(tuner).__name__, tune, period_s)
         self.tuner = tuner
         #: The PID sits beside the master (the scenario's topology): carried in every
-        #: observation, and given to a tuner that reads it before its first pick.
-        self.loop = bool(loop)
-        if hasattr(tuner, "loop"):
-            tuner.loop = self.loop
+        #: observation, and given to the tuner (:attr:`Tuner.loop`) before its first pick.
+        self.loop = tuner.loop = bool(loop)
         self.bus = bus
         self.keys = keys
         self.sender = sender

@@ -196,8 +196,7 @@ def demonstrate(agent: DqnAgent, env: Any, action: int, *, seed: int, draw: Any,
     state = agent.new_state()
     state.begin(obs, info["gains"])
     steps = 0
-    last = min(agent.config.steps, roll_in + horizon) if horizon else agent.config.steps
-    for t in range(last):
+    for t in range(_turns(agent.config.steps, roll_in, horizon)):
         s = state.stack()
         if t >= roll_in:
             a = action
@@ -262,6 +261,12 @@ def demonstrations_per_draw(config: Any) -> int:
     return 1 + config.teacher_random_roll_ins + config.teacher_dagger_rounds * len(roll_ins(config))
 
 
+def _turns(steps: int, roll_in: int, horizon: int) -> int:
+    """The most turns of a demonstration episode of ``steps`` with a ``roll_in`` and a
+    ``horizon`` (0: to the episode's end)."""
+    return min(steps, roll_in + horizon) if horizon else steps
+
+
 def dagger_turns(config: Any) -> list[int]:
     """The most env steps of each DAgger roll-in episode of one draw and round: the whole episode,
     or with ``teacher_dagger_horizon`` its k roll-in turns and the horizon's.
@@ -273,8 +278,7 @@ def dagger_turns(config: Any) -> list[int]:
         >>> dagger_turns(DrlConfig(steps=50, teacher_dagger_switch=3, teacher_dagger_horizon=5))
         [6, 7, 8]
     """
-    h = config.teacher_dagger_horizon
-    return [min(config.steps, k + h) if h else config.steps for k in roll_ins(config)]
+    return [_turns(config.steps, k, config.teacher_dagger_horizon) for k in roll_ins(config)]
 
 
 def max_env_steps(config: Any) -> int:

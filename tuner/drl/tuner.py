@@ -117,9 +117,6 @@ class DrlTuner(Tuner):
         self.checkpoint_path = None if checkpoint_path is None else Path(checkpoint_path)
         self.agent: DqnAgent | None = self.policy.to_agent(seed=seed or 0) if self.online else None
         self.state = self.policy.new_state()
-        #: The PID sits beside the master: set by the tuner node from its scenario's topology,
-        #: read by the reset observation (the ``"adaptive-loop"`` set's flag).
-        self.loop = False
         self.windows = 0
         self.skipped = 0
         self.checkpoints = 0
@@ -152,6 +149,7 @@ class DrlTuner(Tuner):
             raise ValueError(f"reset gains have axes {sorted(gains)}: expected 'axial'") from None
         if seed is not None and self.agent is not None:
             self.agent.rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
+        # self.loop (Tuner.loop, set by the tuner node): the "adaptive-loop" set's flag
         self.state.begin(self.spec.start_observation(start, loop=self.loop), start)
         self._prev = None
         new = self._choose_and_command()
