@@ -408,3 +408,15 @@ PRESETS["adaptive-shield-free-dagger"] = replace(
 #:   after ``adaptive-shield-free-dagger``'s held-out results, before any of its own.
 PRESETS["adaptive-loop-flag"] = replace(PRESETS["adaptive-shield-free-dagger"],
                                         features="adaptive-loop")
+#: * ``adaptive-tracking-dagger``: ``adaptive-loop-flag`` whose DAgger roll-ins also run through
+#:   the first 10 tracking windows: the taught policy acts for the first k turns, k = 1 .. 20,
+#:   then the label is demonstrated for 5 turns (at most 2 x 16 x (6 + 7 + ... + 25) = 9 920 env
+#:   steps, 19 648 for the teacher, the most a 5-turn horizon fits), and 352 env steps of its
+#:   own, so the two budgets add to at most 20 000. Why: ``adaptive-loop-flag`` seeds 0-4,
+#:   greedy on 60 fresh ``[train]`` draws each (not held out; ``bench/drl_diagnostics.py
+#:   early-ends``), end 14, 2, 13, 3 and 8 of them past 2 mm, every one a loop draw; 28 of those
+#:   40 end after turn 11 (counted from 0), the first its roll-ins demonstrate from, and 12 after
+#:   turn 20: the failures follow the policy's own switches in the tracking windows, states
+#:   that no demonstration starts from. Set from that check on training draws, before any result.
+PRESETS["adaptive-tracking-dagger"] = replace(PRESETS["adaptive-loop-flag"], env_steps=352,
+                                              teacher_dagger_switch=20)
