@@ -34,7 +34,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   ``drl-shield-free-dagger-only``: the shield-free labels with DAgger roll-ins through the blind
   turns (preset ``adaptive-shield-free-dagger``), stopped after its teacher;
   ``drl-loop-flag-only``: those with a flag of the loop's topology in the observation (preset
-  ``adaptive-loop-flag``), stopped after its teacher; ``drl-paper``: the paper's agent),
+  ``adaptive-loop-flag``), stopped after its teacher; ``drl-tracking-dagger-only``: those with
+  DAgger roll-ins through the first 10 tracking windows too (preset
+  ``adaptive-tracking-dagger``), stopped after its teacher; ``drl-paper``: the paper's agent),
   evaluated as deployed (the live tuner in the tuner node).
 
 ``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
@@ -330,6 +332,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-shield-free-32-only": "adaptive-shield-free-32-only",
                    "drl-shield-free-dagger-only": "adaptive-shield-free-dagger-only",
                    "drl-loop-flag-only": "adaptive-loop-flag-only",
+                   "drl-tracking-dagger-only": "adaptive-tracking-dagger-only",
                    "drl-paper": "paper"}
 
 

@@ -305,8 +305,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "with those and demonstrations from perturbed starts "
                          "(adaptive-perturbed), taught on 32 draws instead of 16 "
                          "(adaptive-shield-free-32), with DAgger roll-ins through the "
-                         "blind turns (adaptive-shield-free-dagger), or with those and a flag "
-                         "of the loop's topology in view (adaptive-loop-flag)")
+                         "blind turns (adaptive-shield-free-dagger), with those and a flag "
+                         "of the loop's topology in view (adaptive-loop-flag), or with "
+                         "roll-ins through the first tracking windows too "
+                         "(adaptive-tracking-dagger)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

@@ -415,8 +415,12 @@ PRESETS["adaptive-loop-flag"] = replace(PRESETS["adaptive-shield-free-dagger"],
 #:   own, so the two budgets add to at most 20 000. Why: ``adaptive-loop-flag`` seeds 0-4,
 #:   greedy on 60 fresh ``[train]`` draws each (not held out; ``bench/drl_diagnostics.py
 #:   early-ends``), end 14, 2, 13, 3 and 8 of them past 2 mm, every one a loop draw; 28 of those
-#:   40 end after turn 11 (counted from 0), the first its roll-ins demonstrate from, and 12 after
-#:   turn 20: the failures follow the policy's own switches in the tracking windows, states
-#:   that no demonstration starts from. Set from that check on training draws, before any result.
+#:   40 end after turn 11 (counted from 0), the latest its roll-ins hand over at, and 12 after
+#:   turn 20. In 5 of seed 0's first six the policy holds a set through the zero turns (kp 0.8
+#:   in four), then moves to a higher-gain one in the tracking windows (turns 11-23), which
+#:   diverges: states no demonstration starts from. Set after ``adaptive-loop-flag``'s held-out
+#:   results and a look at its seeds 0 and 3 on the held-out loops (the same late switches),
+#:   from the training-draw counts above, before any result of its own (seed 0's training-draw
+#:   rollouts were looked at after the preset was committed; they agree with it).
 PRESETS["adaptive-tracking-dagger"] = replace(PRESETS["adaptive-loop-flag"], env_steps=352,
                                               teacher_dagger_switch=20)

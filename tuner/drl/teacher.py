@@ -67,6 +67,11 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
    greedy on its 8 taught loop draws it ends 5 past 2 mm, 4 of them after holding a kp 10 set
    through the zero turns with the loop's latency in view. With roll-ins of 1-11 turns and a
    5-turn horizon (``adaptive-shield-free-dagger``) the same seed reaches the end of all 8.
+   Roll-ins through the first tracking windows too (``teacher_dagger_switch`` = 20,
+   ``adaptive-tracking-dagger``) aim at the failures left after that: 28 of
+   ``adaptive-loop-flag``'s 40 failures on fresh loop draws end after turn 11, and in 5 of its
+   seed 0's first six the policy holds a set through the zero turns, then moves to a
+   higher-gain one in the tracking windows (turns 11-23), which diverges.
 
 Every env step the teacher takes (probes and demonstrations) is counted in
 ``agent.teacher["env_steps"]``, apart from the agent's own ``agent.steps``: a sample-efficiency
