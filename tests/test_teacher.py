@@ -442,7 +442,8 @@ def test_teacher_settings_are_validated(kw, match):
 @pytest.mark.parametrize("preset", ["adaptive-teacher", "adaptive-dagger", "adaptive-robust",
                                     "adaptive-shield-free", "adaptive-perturbed",
                                     "adaptive-shield-free-32", "adaptive-shield-free-dagger",
-                                    "adaptive-loop-flag", "adaptive-tracking-dagger"])
+                                    "adaptive-loop-flag", "adaptive-tracking-dagger",
+                                    "adaptive-loop-flag-23"])
 def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
     c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS[preset])
     # per draw, at most: the plain demonstration, the perturbed starts, DAgger's roll-ins (each

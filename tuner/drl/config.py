@@ -424,3 +424,16 @@ PRESETS["adaptive-loop-flag"] = replace(PRESETS["adaptive-shield-free-dagger"],
 #:   rollouts were looked at after the preset was committed; they agree with it).
 PRESETS["adaptive-tracking-dagger"] = replace(PRESETS["adaptive-loop-flag"], env_steps=352,
                                               teacher_dagger_switch=20)
+#: * ``adaptive-loop-flag-23``: ``adaptive-loop-flag`` taught on 23 draws instead of 16 (its first
+#:   16 are the same draws; at most 23 x 850 = 19 550 teacher env steps, the most draws that
+#:   fit), and 450 env steps of its own, so the two budgets add to at most 20 000. Why:
+#:   ``adaptive-tracking-dagger``'s roll-ins through the first tracking windows leave its
+#:   failures on fresh ``[train]`` loop draws as many (39 against 40) and no earlier, so they are
+#:   not states its taught draws' demonstrations miss: the policy does not carry what its 6-8
+#:   taught loop draws show it to other loop draws. 23 draws give a seed about 12 loop draws
+#:   (about 55 % of ``[train]`` draws are loops). ``adaptive-shield-free-32``'s 32 draws did not
+#:   help the loops, but its failures were then blind first picks, which the flag and the
+#:   roll-ins have since answered. Set after ``adaptive-tracking-dagger``'s held-out and
+#:   training-draw results, before any result of its own.
+PRESETS["adaptive-loop-flag-23"] = replace(PRESETS["adaptive-loop-flag"], env_steps=450,
+                                           teacher_draws=23)
