@@ -36,7 +36,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   ``drl-loop-flag-only``: those with a flag of the loop's topology in the observation (preset
   ``adaptive-loop-flag``), stopped after its teacher; ``drl-tracking-dagger-only``: those with
   DAgger roll-ins through the first 10 tracking windows too (preset
-  ``adaptive-tracking-dagger``), stopped after its teacher; ``drl-paper``: the paper's agent),
+  ``adaptive-tracking-dagger``), stopped after its teacher; ``drl-loop-flag-23-only``: the
+  loop-flag teacher on 23 draws instead of 16 (preset ``adaptive-loop-flag-23``), stopped after
+  it; ``drl-paper``: the paper's agent),
   evaluated as deployed (the live tuner in the tuner node).
 
 ``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
@@ -333,6 +335,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-shield-free-dagger-only": "adaptive-shield-free-dagger-only",
                    "drl-loop-flag-only": "adaptive-loop-flag-only",
                    "drl-tracking-dagger-only": "adaptive-tracking-dagger-only",
+                   "drl-loop-flag-23-only": "adaptive-loop-flag-23-only",
                    "drl-paper": "paper"}
 
 

@@ -306,9 +306,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "(adaptive-perturbed), taught on 32 draws instead of 16 "
                          "(adaptive-shield-free-32), with DAgger roll-ins through the "
                          "blind turns (adaptive-shield-free-dagger), with those and a flag "
-                         "of the loop's topology in view (adaptive-loop-flag), or with "
+                         "of the loop's topology in view (adaptive-loop-flag), with "
                          "roll-ins through the first tracking windows too "
-                         "(adaptive-tracking-dagger)")
+                         "(adaptive-tracking-dagger), or the loop-flag one taught on 23 "
+                         "draws (adaptive-loop-flag-23)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

@@ -429,9 +429,10 @@ PRESETS["adaptive-tracking-dagger"] = replace(PRESETS["adaptive-loop-flag"], env
 #:   fit), and 450 env steps of its own, so the two budgets add to at most 20 000. Why:
 #:   ``adaptive-tracking-dagger``'s roll-ins through the first tracking windows leave its
 #:   failures on fresh ``[train]`` loop draws as many (39 against 40) and no earlier, so they are
-#:   not states its taught draws' demonstrations miss: the policy does not carry what its 6-8
-#:   taught loop draws show it to other loop draws. 23 draws give a seed about 12 loop draws
-#:   (about 55 % of ``[train]`` draws are loops). ``adaptive-shield-free-32``'s 32 draws did not
+#:   not states its taught draws' demonstrations miss: the policy does not carry what its 6-10
+#:   taught loop draws (3-9 of them labelled) show it to other loop draws. 23 draws give the
+#:   five seeds 11-14 loop draws, 8-13 of them labelled (counted after training; about 55 % of
+#:   ``[train]`` draws are loops). ``adaptive-shield-free-32``'s 32 draws did not
 #:   help the loops, but its failures were then blind first picks, which the flag and the
 #:   roll-ins have since answered. Set after ``adaptive-tracking-dagger``'s held-out and
 #:   training-draw results, before any result of its own.
