@@ -71,7 +71,9 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
    ``adaptive-tracking-dagger``) aim at the failures left after that: 28 of
    ``adaptive-loop-flag``'s 40 failures on fresh loop draws end after turn 11, and in 5 of its
    seed 0's first six the policy holds a set through the zero turns, then moves to a
-   higher-gain one in the tracking windows (turns 11-23), which diverges.
+   higher-gain one in the tracking windows (turns 11-23), which diverges. They leave as many
+   failures (39), no earlier: the failures are not states the taught draws' demonstrations
+   miss (README).
 
 Every env step the teacher takes (probes and demonstrations) is counted in
 ``agent.teacher["env_steps"]``, apart from the agent's own ``agent.steps``: a sample-efficiency
