@@ -151,8 +151,11 @@ def early_ends(policy: str, seeds: list[int], steps: int = 25) -> list[dict]:
     out = []
     for seed in seeds:
         _, end = _rollout(env, chooser, seed, steps)
-        row = {"seed": seed, "topology": env.last_draw.topology, "ended_at": end,
-               "unstable": end < steps, "gains": [round(g, 4) for g in env.gains.as_tuple()]}
+        d = env.last_draw
+        row = {"seed": seed, "topology": d.topology,
+               "loop_delay_ms": round(1e3 * d.loop_delay_s, 1) if d.topology == "master" else 0.0,
+               "ended_at": end, "unstable": end < steps,
+               "gains": [round(g, 4) for g in env.gains.as_tuple()]}
         out.append(row)
         print(json.dumps(row), flush=True)
     for topo in sorted({r["topology"] for r in out}):

@@ -34,6 +34,7 @@ from tuner.drl.teacher import (
     robust_set,
     teach,
     twin,
+    twin_candidates,
 )
 
 #: The adaptive agent's network made small, a 4-step episode with one zero turn, a tiny teacher.
@@ -320,6 +321,25 @@ def test_a_label_that_diverges_on_the_twin_is_never_chosen():
     assert robust_set(env, draw, ranked, seed=21, steps=8, candidates=1)[0] is None
 
 
+def test_a_gentlest_candidate_gives_the_label_a_set_of_the_least_gains_to_fall_back_to():
+    """With one twin candidate and ``teacher_twin_gentlest``, the candidate is the gentlest
+    surviving set of the draw (the least kp, then kd, then ki), not the best ranked one, and the
+    label is it when it holds on the twin; its twin probe is counted."""
+    cfg, env, agent, info, row, draw = _taught(teacher_twin_steps=2, teacher_twin_candidates=1,
+                                               teacher_twin_gentlest=True)
+    table = ACTION_SETS["grid"]
+    ranked, used = ranked_sets(env, draw, grid_set_actions("grid"), seed=row["seed"], steps=1)
+    gains = {a: GRID[table[a][1]] for _, a in ranked}
+    gentlest = min(ranked, key=lambda r: (gains[r[1]][0], gains[r[1]][2], gains[r[1]][1]))
+    assert gains[ranked[0][1]] != gains[gentlest[1]]  # the best ranked set is not the gentlest
+    assert twin_candidates(ranked, 1, gentlest=True) == [gentlest]
+    label, mm, twin_mm, n = robust_set(env, draw, [gentlest], seed=row["seed"], steps=2,
+                                       candidates=1)
+    assert label == gentlest[1] and row["best"] == list(gains[label])
+    assert row["plain_best"] == list(gains[ranked[0][1]]) and row["twin_mm"] == twin_mm
+    assert info["env_steps"] == used + n + row["demo_steps"]
+
+
 def _held(env, draw, action, *, seed, steps, zero_first):
     """Hold ``action`` by hand: per window ``(final error, shield trips so far)``."""
     env.reset(seed=seed, options={"draw": draw, "zero_first": zero_first})
@@ -432,6 +452,7 @@ def test_training_without_a_teacher_records_none(tmp_path):
     ({"teacher_twin_steps": -1}, r"teacher_twin_steps = -1: expected an integer >= 0"),
     ({"teacher_twin_candidates": 0}, r"teacher_twin_candidates = 0: expected an integer >= 1"),
     ({"teacher_shield_free": 1}, r"teacher_shield_free = 1: expected a bool"),
+    ({"teacher_twin_gentlest": 1}, r"teacher_twin_gentlest = 1: expected a bool"),
     ({"teacher_random_roll_ins": -1}, r"teacher_random_roll_ins = -1: expected an integer \[0, 100\]"),
 ])
 def test_teacher_settings_are_validated(kw, match):
@@ -443,7 +464,7 @@ def test_teacher_settings_are_validated(kw, match):
                                     "adaptive-shield-free", "adaptive-perturbed",
                                     "adaptive-shield-free-32", "adaptive-shield-free-dagger",
                                     "adaptive-loop-flag", "adaptive-tracking-dagger",
-                                    "adaptive-loop-flag-23"])
+                                    "adaptive-loop-flag-23", "adaptive-gentlest"])
 def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
     c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS[preset])
     # per draw, at most: the plain demonstration, the perturbed starts, DAgger's roll-ins (each

@@ -114,6 +114,10 @@ class DrlConfig:
             frictionless twin, to pick a label that holds on both (0: off, the best set on the
             draw is the label; :func:`tuner.drl.teacher.robust_set`).
         teacher_twin_candidates: how many of a draw's best sets are held on its twin.
+        teacher_twin_gentlest: the last of the ``teacher_twin_candidates`` is the gentlest
+            surviving set (the least kp, then kd, then ki), when the others do not include it
+            (:func:`tuner.drl.teacher.twin_candidates`): a set the label can fall back to where
+            every faster one diverges on the twin (off: the best ranked sets only).
         teacher_shield_free: labels must hold without the stability shield: each teacher probe
             starts with one zero-setpoint turn, and one on which the shield trips counts as
             diverged (:func:`tuner.drl.teacher.probe`; off: a probe scores whatever gains the
@@ -171,6 +175,7 @@ class DrlConfig:
     teacher_dagger_horizon: int = 0
     teacher_twin_steps: int = 0
     teacher_twin_candidates: int = 6
+    teacher_twin_gentlest: bool = False
     teacher_shield_free: bool = False
     teacher_random_roll_ins: int = 0
 
@@ -219,7 +224,8 @@ class DrlConfig:
         if self.loss not in LOSSES:
             raise ValueError(f"DrlConfig.loss = {self.loss!r}: expected one of {', '.join(LOSSES)}")
         _num("max_grad_norm", self.max_grad_norm, "a norm >= 0 (0 disables)", self.max_grad_norm >= 0)
-        for name in ("double_dqn", "dueling", "shield", "teacher_shield_free"):
+        for name in ("double_dqn", "dueling", "shield", "teacher_shield_free",
+                     "teacher_twin_gentlest"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected a bool")
         _int("torch_threads", self.torch_threads, 1, 256)
@@ -438,3 +444,16 @@ PRESETS["adaptive-tracking-dagger"] = replace(PRESETS["adaptive-loop-flag"], env
 #:   training-draw results, before any result of its own.
 PRESETS["adaptive-loop-flag-23"] = replace(PRESETS["adaptive-loop-flag"], env_steps=450,
                                            teacher_draws=23)
+#: * ``adaptive-gentlest``: ``adaptive-loop-flag-23`` whose sixth twin candidate is the draw's
+#:   gentlest surviving set (``teacher_twin_gentlest``: the least kp, then kd, then ki), when its
+#:   five best ranked sets do not include it; the same budgets (the twin probes the same number
+#:   of sets). Why: of ``adaptive-loop-flag-23``'s 63 loop draws over its five seeds, 8 have no
+#:   label (every one of the six best sets diverges on the twin), 6 of them loops of 73-100 ms,
+#:   and its greedy failures on fresh ``[train]`` loop draws (seeds 0 and 3, not held out) lean
+#:   to the slow loops: 8 of 13 at 67-92 ms (a third of the draws). On those slow loops the six
+#:   best sets are kp 0.8 sets, or kp 0.2 with kd 3-10; on 3 of the 4 unlabelled slow loops of
+#:   seeds 0 and 1, a kp 0.2, kd 0.2 set holds on the twin (checked on those training draws; on
+#:   the fourth the check's candidate had ki 1.5, so the order then takes the least ki too).
+#:   Set after ``adaptive-loop-flag-23``'s held-out results (its 100 ms loop unstable for 3
+#:   seeds), from those training-draw checks, before any result of its own.
+PRESETS["adaptive-gentlest"] = replace(PRESETS["adaptive-loop-flag-23"], teacher_twin_gentlest=True)

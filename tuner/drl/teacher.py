@@ -170,6 +170,35 @@ def twin(draw: Any) -> Any:
     return replace(draw, frictionloss_n=0.0)
 
 
+def twin_candidates(ranked: list[tuple[float, int]], count: int, *, gentlest: bool = False,
+                    actions: str = "grid") -> list[tuple[float, int]]:
+    """The sets of ``ranked`` (:func:`ranked_sets`) that :func:`robust_set` holds on the twin:
+    its first ``count``; with ``gentlest``, its first ``count - 1`` and the gentlest set of
+    ``ranked`` (of the action set ``actions``): the least kp, of those the least kd, then the
+    least ki; unless the first ``count - 1`` include it (then the first ``count``). Why: a loop's
+    delay margin shrinks as each gain grows, and on the slowest training loops the best ranked
+    sets are all kp 0.8 sets (or kp 0.2 with kd 3-10 or ki 1.5) that diverge on the twin.
+
+    Example:
+        >>> from tuner.actions import ACTION_SETS, GRID
+        >>> a = {tuple(GRID[j]): i for i, (op, j) in enumerate(ACTION_SETS["grid"]) if op == SET}
+        >>> ranked = [(0.1, a[(0.8, 1.5, 3.0)]), (0.2, a[(0.2, 0.3, 10.0)]),
+        ...           (0.3, a[(3.0, 0.3, 3.0)]), (0.4, a[(0.2, 1.5, 0.2)]),
+        ...           (0.5, a[(0.2, 0.05, 0.8)])]
+        >>> [GRID[ACTION_SETS["grid"][i][1]] for _, i in twin_candidates(ranked, 2, gentlest=True)]
+        [(0.8, 1.5, 3.0), (0.2, 1.5, 0.2)]
+        >>> twin_candidates(ranked, 2) == ranked[:2], twin_candidates(ranked, 5, gentlest=True) == ranked
+        (True, True)
+    """
+    first = ranked[:count]
+    if not gentlest or not ranked or count < 1:
+        return first
+    table = ACTION_SETS[actions]
+    gains = [GRID[table[a][1]] for _, a in ranked]
+    i = min(range(len(ranked)), key=lambda j: (gains[j][0], gains[j][2], gains[j][1], j))
+    return first if i < count - 1 else ranked[:count - 1] + [ranked[i]]
+
+
 def robust_set(env: Any, draw: Any, ranked: list[tuple[float, int]], *, seed: int, steps: int,
                candidates: int, shield_free: bool = False,
                ) -> tuple[int | None, float, float, int]:
@@ -348,8 +377,10 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
                "demo_steps": 0}
         if cfg.teacher_twin_steps:  # robust labels (module docstring, 1.)
             row.update(plain_best=list(GRID[table[a][1]]) if ranked else None, twin_mm=None)
-            a, mm, twin_mm, n = robust_set(env, draw, ranked, seed=s, steps=cfg.teacher_twin_steps,
-                                           candidates=cfg.teacher_twin_candidates,
+            pool = twin_candidates(ranked, cfg.teacher_twin_candidates,
+                                   gentlest=cfg.teacher_twin_gentlest, actions=cfg.actions)
+            a, mm, twin_mm, n = robust_set(env, draw, pool, seed=s, steps=cfg.teacher_twin_steps,
+                                           candidates=len(pool),
                                            shield_free=cfg.teacher_shield_free)
             used += n
             if a is not None:
