@@ -188,7 +188,8 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "adaptive-shield-free-dagger-only-s<k>.pt (drl-shield-free-dagger-only), "
                    "adaptive-loop-flag-only-s<k>.pt (drl-loop-flag-only), "
                    "adaptive-tracking-dagger-only-s<k>.pt (drl-tracking-dagger-only), "
-                   "adaptive-loop-flag-23-only-s<k>.pt (drl-loop-flag-23-only) and "
+                   "adaptive-loop-flag-23-only-s<k>.pt (drl-loop-flag-23-only), "
+                   "adaptive-gentlest-only-s<k>.pt (drl-gentlest-only) and "
                    "paper-s<k>.pt (drl-paper) (when "
                    "omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
@@ -196,7 +197,7 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "drl-final,drl-15k,drl-teacher,drl-teacher-only,drl-dagger-only,drl-robust-only,"
                    "drl-shield-free-only,drl-perturbed-only,drl-shield-free-32-only,"
                    "drl-shield-free-dagger-only,drl-loop-flag-only,drl-tracking-dagger-only,"
-                   "drl-loop-flag-23-only,drl-paper "
+                   "drl-loop-flag-23-only,drl-gentlest-only,drl-paper "
                    "(default: all)")
     p.add_argument("--conditions", type=_csv, metavar="C[,C]",
                    help="a subset of the suite's conditions (default: the whole suite)")

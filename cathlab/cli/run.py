@@ -296,9 +296,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("--agent", choices=tuple(PRESETS),
                     help="the agent (tuner/drl/config.py PRESETS): the paper's DQN (default), "
                          "the adaptive one, the adaptive one rewarded by the log of each "
-                         "window's final error, the adaptive one with its budget in env "
-                         "steps (15,000), or the adaptive one taught first by the best held "
-                         "grid set per training draw (adaptive-teacher), with DAgger's "
+                         "window's final error (adaptive-final), the adaptive one with its "
+                         "budget in env steps, 15,000 (adaptive-15k), or the adaptive one "
+                         "taught first by the best held grid set per training draw "
+                         "(adaptive-teacher), with DAgger's "
                          "aggregation (adaptive-dagger), with labels that also hold on each "
                          "draw's frictionless twin (adaptive-robust), with such labels that "
                          "must also hold without the stability shield (adaptive-shield-free), "
@@ -308,8 +309,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "blind turns (adaptive-shield-free-dagger), with those and a flag "
                          "of the loop's topology in view (adaptive-loop-flag), with "
                          "roll-ins through the first tracking windows too "
-                         "(adaptive-tracking-dagger), or the loop-flag one taught on 23 "
-                         "draws (adaptive-loop-flag-23)")
+                         "(adaptive-tracking-dagger), the loop-flag one taught on 23 "
+                         "draws (adaptive-loop-flag-23), or that one with each draw's "
+                         "gentlest surviving set among its label's candidates "
+                         "(adaptive-gentlest)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")
