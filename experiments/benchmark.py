@@ -101,6 +101,9 @@ SUITES: dict[str, Suite] = {
     "full": Suite(tuple(FAMILY_OF)),
     #: the nominal condition alone, five evaluation seeds (the paper scenario's check)
     "nominal": Suite(("nominal",), eval_seeds=(10_001, 10_002, 10_003, 10_004, 10_005)),
+    #: the two loop conditions on 20 evaluation seeds disjoint from ``full``'s: how often a
+    #: method leaves 2 mm there (``full``'s 3 seeds per training seed are few for a rate)
+    "loops": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_004, 10_024))),
 }
 
 

@@ -79,16 +79,20 @@ def test_python_m_experiments_x_is_the_cathlab_command(module):
     assert shim.stdout == cli.stdout and f"usage: cathlab {command}" in cli.stdout
 
 
-def _help(command: str, dest: str) -> str:
+def _action(command: str, dest: str) -> argparse.Action:
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    action = next(a for a in sub.choices[command]._actions if a.dest == dest)
-    return " ".join(action.help.split())
+    return next(a for a in sub.choices[command]._actions if a.dest == dest)
+
+
+def _help(command: str, dest: str) -> str:
+    return " ".join(_action(command, dest).help.split())
 
 
 def test_the_help_names_every_agent_preset_and_every_learned_method_with_its_files():
     """The lists in ``train --agent``, ``benchmark --policies`` and ``--methods`` are written
     out by hand (the CLI must not import the agent or the experiments to build its help); a
-    preset or method added without them fails here. Also the README's ``cathlab train`` line."""
+    preset, method or suite added without them fails here. Also the README's ``cathlab train``
+    line."""
     from experiments.benchmark import POLICY_PREFIXES
     from tuner.drl.config import PRESETS
 
@@ -99,6 +103,9 @@ def test_the_help_names_every_agent_preset_and_every_learned_method_with_its_fil
                 if x.startswith("cathlab train [SCENARIO] [--agent "))
     listed = line.split("[--agent ", 1)[1].split("]", 1)[0].split("|")
     assert listed == list(PRESETS), listed
+    from experiments.benchmark import SUITES
+
+    assert tuple(_action("benchmark", "suite").choices) == tuple(SUITES)
     policies, methods = _help("benchmark", "policies"), _help("benchmark", "methods")
     for method, prefix in POLICY_PREFIXES.items():
         assert f"{prefix}-s<k>.pt ({method})" in policies, method

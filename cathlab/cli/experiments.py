@@ -169,7 +169,7 @@ def run_recording_plot(mod: ModuleType, options: dict[str, Any]) -> int:
 
 
 def add_benchmark(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--suite", choices=("small", "full", "nominal"),
+    p.add_argument("--suite", choices=("small", "full", "nominal", "loops"),
                    help="condition suite (experiments/benchmark.py SUITES; default full)")
     p.add_argument("--out", type=Path, help="output folder (default results/benchmark)")
     p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
