@@ -226,15 +226,16 @@ def table_md(rows: list[dict[str, Any]]) -> str:
 def seed_table(rows: list[dict[str, Any]], against: str = "zn") -> list[dict[str, Any]]:
     """Per learned method and training seed (one policy): over the suite's conditions, the
     geometric mean of its error over ``against``'s (< 1 beats it; each condition's error the
-    mean over evaluation seeds), the conditions it beats, whether every run was stable, and
-    the worst max error."""
+    mean over evaluation seeds), the conditions it beats and those it ties (the same error to
+    the last digit: the same gains on a slave-side condition, say), whether every run was
+    stable, and the worst max error."""
     by = _by(rows)
     learned = sorted({r["method"] for r in rows} - set(FIXED))
     out = []
     for m in learned:
         seeds = sorted({r["train_seed"] for r in rows if r["method"] == m}, key=int)
         for ts in seeds:
-            logs, wins, n, stable, worst = [], 0, 0, True, 0.0
+            logs, wins, ties, n, stable, worst = [], 0, 0, 0, True, 0.0
             for cells in by.values():
                 runs = [r for r in cells.get(m, []) if r["train_seed"] == ts]
                 base = [_f(r, "final_error_mm") for r in cells.get(against, [])]
@@ -243,12 +244,14 @@ def seed_table(rows: list[dict[str, Any]], against: str = "zn") -> list[dict[str
                 e = float(np.mean([_f(r, "final_error_mm") for r in runs]))
                 b = float(np.mean(base))
                 n += 1
-                wins += e <= b
+                wins += e < b
+                ties += e == b
                 logs.append(math.log(max(e, 1e-9) / max(b, 1e-9)))
                 stable &= not any(r["unstable"] in ("1", "True", True) for r in runs)
                 worst = max(worst, max(_f(r, "max_error_mm") for r in runs))
             if n:
                 out.append({"method": m, "train_seed": int(ts), "conditions": n, "wins": wins,
+                            "ties": ties,
                             "geo_ratio": math.exp(float(np.mean(logs))), "stable": stable,
                             "max_error_mm": worst})
     return out
@@ -259,10 +262,10 @@ def paired(rows: list[dict[str, Any]], method: str, against: str = "zn",
     """``method`` against ``against``, paired across conditions x training seeds (each pair a
     condition and one policy, its error the mean over evaluation seeds; never setpoints):
     geometric-mean ratio with a 95 % bootstrap CI over the pairs, the Wilcoxon signed-rank
-    test of the log ratios, and the wins. Against a fixed method the baseline is its mean over
-    evaluation seeds; against another learned method, policy k meets that method's policy k
-    (the same training seed, so the same teacher draws), and seeds only one of them has are left
-    out. ``None`` without pairs."""
+    test of the log ratios, and the pairs it wins, ties (equal errors) and loses. Against a
+    fixed method the baseline is its mean over evaluation seeds; against another learned
+    method, policy k meets that method's policy k (the same training seed, so the same teacher
+    draws), and seeds only one of them has are left out. ``None`` without pairs."""
     from scipy.stats import wilcoxon
 
     def seed_of(train_seed: str) -> str:  # a fixed baseline has one error per condition
@@ -292,7 +295,8 @@ def paired(rows: list[dict[str, Any]], method: str, against: str = "zn",
     return {"method": method, "against": against, "pairs": int(d.size),
             "geo_ratio": math.exp(float(d.mean())), "ci": (float(np.percentile(boots, 2.5)),
                                                            float(np.percentile(boots, 97.5))),
-            "wilcoxon_p": p, "wins": int(np.sum(d <= 0))}
+            "wilcoxon_p": p, "wins": int(np.sum(d < 0)), "ties": int(np.sum(d == 0)),
+            "losses": int(np.sum(d > 0))}
 
 
 def gain_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -344,8 +348,8 @@ def report_lines(folder: Path, rel: str) -> list[str]:
             lines.append(f"| {m} | {fam} | **{'met' if d['meets'] else 'missed'}** | {cells} |")
     lines += ["", "Paired across conditions x training seeds (one pair per condition and policy; "
               "its error the mean over evaluation seeds): geometric-mean error ratio [95 % "
-              "bootstrap CI], Wilcoxon signed-rank p, wins.", "",
-              "| method | against | pairs | ratio | 95 % CI | p | wins |",
+              "bootstrap CI], Wilcoxon signed-rank p, pairs better / equal / worse.", "",
+              "| method | against | pairs | ratio | 95 % CI | p | better / equal / worse |",
               "|---|---|---|---|---|---|---|"]
     learned = sorted({r["method"] for r in rows} - set(FIXED))
     for m in learned:
@@ -354,14 +358,15 @@ def report_lines(folder: Path, rel: str) -> list[str]:
             if pr:
                 lines.append(f"| {m} | {against} | {pr['pairs']} | {pr['geo_ratio']:.3f} | "
                              f"[{pr['ci'][0]:.3f}, {pr['ci'][1]:.3f}] | {pr['wilcoxon_p']:.2g} | "
-                             f"{pr['wins']}/{pr['pairs']} |")
+                             f"{pr['wins']} / {pr['ties']} / {pr['losses']} |")
     lines += ["", "Per training seed, over the suite's conditions: geometric-mean error ratio to "
-              "ZN, conditions won, stability.", "",
-              "| method | training seed | ratio to ZN | wins | stable everywhere | worst max error "
+              "ZN, conditions won (and tied), stability.", "",
+              "| method | training seed | ratio to ZN | won (tied) | stable everywhere | worst max error "
               "(mm) |", "|---|---|---|---|---|---|"]
     for r in seed_table(rows):
         lines.append(f"| {r['method']} | {r['train_seed']} | {r['geo_ratio']:.3f} | "
-                     f"{r['wins']}/{r['conditions']} | {'yes' if r['stable'] else '**no**'} | "
+                     f"{r['wins']}/{r['conditions']} ({r['ties']}) | "
+                     f"{'yes' if r['stable'] else '**no**'} | "
                      f"{r['max_error_mm']:.3f} |")
     table = gain_table(rows)
     if table:

@@ -96,7 +96,8 @@ def test_pairs_are_conditions_by_training_seeds_not_runs():
     drl = {(c, ts): 0.005 * (ts + 1) for c in ("nominal", "mass_x2") for ts in range(5)}
     pr = paired(_rows(drl), "drl", "zn")
     assert pr["pairs"] == 10  # 2 conditions x 5 seeds (each the mean over 2 eval seeds)
-    assert pr["wins"] == 4    # seeds 0 and 1 (0.005, 0.010 <= 0.01) on both conditions
+    # seed 0 beats ZN's 0.01 and seed 1 ties it, on both conditions; a tie is not a win
+    assert (pr["wins"], pr["ties"], pr["losses"]) == (2, 2, 6)
     ratios = [0.5 * (ts + 1) for ts in range(5)]
     assert pr["geo_ratio"] == pytest.approx(math.exp(sum(map(math.log, ratios)) / 5))
     lo, hi = pr["ci"]
@@ -115,14 +116,18 @@ def test_two_learned_methods_are_paired_by_training_seed():
     assert ab["geo_ratio"] == pytest.approx(1 / ba["geo_ratio"])
     # per seed 0.001/0.002, 0.002/0.002, 0.003/1.0 (the mean over b's seeds would be 0.335)
     assert ab["geo_ratio"] == pytest.approx((0.5 * 1.0 * 0.003) ** (1 / 3))
-    assert ab["wins"] == 6 and ba["wins"] == 2  # ties count as wins both ways
+    assert (ab["wins"], ab["ties"], ab["losses"]) == (4, 2, 0)  # seed 1 ties on both conditions
+    assert (ba["wins"], ba["ties"], ba["losses"]) == (0, 2, 4)
 
 
 def test_seed_table_names_each_policy_and_its_stability():
     drl = {(c, ts): 0.005 for c in ("nominal", "mass_x2") for ts in range(3)}
     table = seed_table(_rows(drl, unstable=(("nominal", 2),)))
     assert [(r["train_seed"], r["stable"]) for r in table] == [(0, True), (1, True), (2, False)]
-    assert all(r["wins"] == 2 and r["geo_ratio"] == pytest.approx(0.5) for r in table)
+    assert all(r["wins"] == 2 and r["ties"] == 0 and r["geo_ratio"] == pytest.approx(0.5)
+               for r in table)
+    tied = seed_table(_rows({(c, 0): 0.01 for c in ("nominal", "mass_x2")}))
+    assert [(r["wins"], r["ties"]) for r in tied] == [(0, 2)]  # equal to ZN's is not a win
     assert table[2]["max_error_mm"] == 3.0
 
 
