@@ -157,6 +157,18 @@ def _fmt(x: float) -> str:
     return f"{x:.2e}" if abs(x) < 1e-3 else f"{x:.4f}"
 
 
+def unstable_counts(rows: list[dict[str, Any]]) -> dict[str, dict[str, tuple[int, int, int, int]]]:
+    """Per condition and method: ``(runs past 2 mm, runs, training seeds with one, training
+    seeds)``. A rate needs the counts: the table's ``!`` says only that one run left 2 mm."""
+    out: dict[str, dict[str, tuple[int, int, int, int]]] = {}
+    for c, cells in _by(rows).items():
+        for m, runs in cells.items():
+            bad = [r for r in runs if r["unstable"] in ("1", "True", True)]
+            out.setdefault(c, {})[m] = (len(bad), len(runs), len({r["train_seed"] for r in bad}),
+                                        len({r["train_seed"] for r in runs}))
+    return out
+
+
 def table_md(rows: list[dict[str, Any]]) -> str:
     """The benchmark's markdown table (see the module docstring)."""
     by = _by(rows)
@@ -185,6 +197,23 @@ def table_md(rows: list[dict[str, Any]]) -> str:
                 point, lo, hi = iqm_ci(e)
                 bad = "!" if any(r["unstable"] in ("1", "True", True) for r in runs) else ""
                 cells.append(f"{_fmt(point)} [{_fmt(lo)}, {_fmt(hi)}]{bad}")
+            lines.append(f"| {fam} | {c} | " + " | ".join(cells) + " |")
+    counts = unstable_counts(rows)
+    lines += ["", "Runs past 2 mm per condition: unstable runs / runs, and for a learned method "
+              "the training seeds with one / its training seeds.", "",
+              "| family | condition | " + " | ".join(methods) + " |",
+              "|---|---|" + "---|" * len(methods)]
+    for fam, conds in FAMILIES.items():
+        for c in conds:
+            if c not in counts:
+                continue
+            cells = []
+            for m in methods:
+                if m not in counts[c]:
+                    cells.append("")
+                    continue
+                k, n, ks, ns = counts[c][m]
+                cells.append(f"{k}/{n}" + ("" if m in FIXED else f" ({ks}/{ns})"))
             lines.append(f"| {fam} | {c} | " + " | ".join(cells) + " |")
     lines += ["", "Normalised scores per family: IQM [95 % CI] of ZN's error / the method's "
               "(> 1 beats ZN) and of the oracle's error / the method's (1: the best fixed "

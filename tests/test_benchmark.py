@@ -11,7 +11,14 @@ from pathlib import Path
 
 import pytest
 
-from experiments.bench_report import paired, report_lines, seed_table, verdicts
+from experiments.bench_report import (
+    paired,
+    report_lines,
+    seed_table,
+    table_md,
+    unstable_counts,
+    verdicts,
+)
 
 FIELDS = ("condition", "family", "method", "train_seed", "eval_seed", "final_error_mm",
           "max_error_mm", "unstable", "kp", "ki", "kd")
@@ -90,6 +97,18 @@ def test_verdicts_need_every_condition_and_every_run_stable():
     # better than ZN but above 1.5 x the oracle: missed
     v = verdicts(_rows({(c, ts): 0.004 for c in ("nominal", "mass_x2") for ts in range(5)}))
     assert not v["drl"]["nominal"]["meets"]
+
+
+def test_the_table_counts_the_runs_and_training_seeds_past_2_mm():
+    good = {(c, ts): 0.0025 for c in ("nominal", "mass_x2") for ts in range(5)}
+    rows = _rows(good, unstable=(("mass_x2", 3), ("mass_x2", 1)))
+    rows[0] = {**rows[0], "unstable": "1"}  # one ZN run on nominal
+    counts = unstable_counts(rows)
+    assert counts["mass_x2"]["drl"] == (4, 10, 2, 5) and counts["nominal"]["drl"] == (0, 10, 0, 5)
+    assert counts["nominal"]["zn"] == (1, 2, 1, 1) and counts["mass_x2"]["zn"] == (0, 2, 0, 1)
+    table = table_md(rows)
+    assert "| plant | mass_x2 | 0/2 | 0/2 | 0/2 | 4/10 (2/5) |" in table
+    assert "| nominal | nominal | 0/2 | 1/2 | 0/2 | 0/10 (0/5) |" in table
 
 
 def test_pairs_are_conditions_by_training_seeds_not_runs():
