@@ -39,8 +39,10 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   ``adaptive-tracking-dagger``), stopped after its teacher; ``drl-loop-flag-23-only``: the
   loop-flag teacher on 23 draws instead of 16 (preset ``adaptive-loop-flag-23``), stopped after
   it; ``drl-gentlest-only``: that one with each draw's gentlest surviving set among the labels'
-  twin candidates (preset ``adaptive-gentlest``), stopped after its teacher; ``drl-paper``: the
-  paper's agent),
+  twin candidates (preset ``adaptive-gentlest``), stopped after its teacher;
+  ``drl-loop-stratified-only``: the loop-flag teacher on 16 loop draws and 7 slave-side ones
+  (preset ``adaptive-loop-stratified``), stopped after its teacher; ``drl-paper``: the paper's
+  agent),
   evaluated as deployed (the live tuner in the tuner node).
 
 ``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
@@ -342,6 +344,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-tracking-dagger-only": "adaptive-tracking-dagger-only",
                    "drl-loop-flag-23-only": "adaptive-loop-flag-23-only",
                    "drl-gentlest-only": "adaptive-gentlest-only",
+                   "drl-loop-stratified-only": "adaptive-loop-stratified-only",
                    "drl-paper": "paper"}
 
 

@@ -33,6 +33,8 @@ from tuner.drl.teacher import (
     ranked_sets,
     robust_set,
     teach,
+    teacher_draw_seeds,
+    teacher_seeds,
     twin,
     twin_candidates,
 )
@@ -340,6 +342,37 @@ def test_a_gentlest_candidate_gives_the_label_a_set_of_the_least_gains_to_fall_b
     assert info["env_steps"] == used + n + row["demo_steps"]
 
 
+def test_stratified_teacher_draws_take_that_many_loops_in_stream_order():
+    """``teacher_loop_draws`` = 2 of 3: the first two loop draws and the first slave-side one of
+    the teacher's stream, in stream order; the draws taught are those; 0 is the stream as is."""
+    cfg, kw = _adaptive(**{**TINY, "teacher_draws": 3, "teacher_loop_draws": 2})
+    env = make_env(cfg, kw)
+    stream = teacher_seeds(4, 40)
+    topology = {}
+    for s in stream:
+        env.reset(seed=s)
+        topology[s] = env.last_draw.topology
+    loops = [s for s in stream if topology[s] == "master"][:2]
+    slave = [s for s in stream if topology[s] == "slave"][:1]
+    expected = [s for s in stream if s in loops + slave]
+    assert expected != stream[:3]  # this seed's first three draws are not two loops and one
+    assert teacher_draw_seeds(env, 4, cfg) == expected
+    info = teach(DqnAgent(cfg, EnvSpec.from_env(env), seed=4), env, seed=4)
+    assert [r["seed"] for r in info["draws"]] == expected
+    assert [r["topology"] for r in info["draws"]] == [topology[s] for s in expected]
+    assert teacher_draw_seeds(env, 4, replace(cfg, teacher_loop_draws=0)) == stream[:3]
+
+
+def test_stratified_teacher_draws_say_when_the_train_table_cannot_give_them():
+    cfg, kw = _adaptive(**{**TINY, "teacher_draws": 2, "teacher_loop_draws": 1})
+    scenario = kw["scenario"]
+    env = make_env(cfg, {**kw, "scenario": replace(
+        scenario, train=replace(scenario.train, topologies=("slave",)))})
+    with pytest.raises(ValueError, match=r"teacher_loop_draws = 1: the env's \[train\] table "
+                       r"drew 1 too few loop draws and 0 too few slave-side ones in 100 draws"):
+        teacher_draw_seeds(env, 4, cfg)
+
+
 def _held(env, draw, action, *, seed, steps, zero_first):
     """Hold ``action`` by hand: per window ``(final error, shield trips so far)``."""
     env.reset(seed=seed, options={"draw": draw, "zero_first": zero_first})
@@ -453,6 +486,8 @@ def test_training_without_a_teacher_records_none(tmp_path):
     ({"teacher_twin_candidates": 0}, r"teacher_twin_candidates = 0: expected an integer >= 1"),
     ({"teacher_shield_free": 1}, r"teacher_shield_free = 1: expected a bool"),
     ({"teacher_twin_gentlest": 1}, r"teacher_twin_gentlest = 1: expected a bool"),
+    ({"teacher_draws": 3, "teacher_loop_draws": 4},
+     r"teacher_loop_draws = 4: expected an integer \[0, 3\]"),
     ({"teacher_random_roll_ins": -1}, r"teacher_random_roll_ins = -1: expected an integer \[0, 100\]"),
 ])
 def test_teacher_settings_are_validated(kw, match):
@@ -464,7 +499,8 @@ def test_teacher_settings_are_validated(kw, match):
                                     "adaptive-shield-free", "adaptive-perturbed",
                                     "adaptive-shield-free-32", "adaptive-shield-free-dagger",
                                     "adaptive-loop-flag", "adaptive-tracking-dagger",
-                                    "adaptive-loop-flag-23", "adaptive-gentlest"])
+                                    "adaptive-loop-flag-23", "adaptive-gentlest",
+                                    "adaptive-loop-stratified"])
 def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
     c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS[preset])
     # per draw, at most: the plain demonstration, the perturbed starts, DAgger's roll-ins (each

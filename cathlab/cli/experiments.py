@@ -189,7 +189,8 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "adaptive-loop-flag-only-s<k>.pt (drl-loop-flag-only), "
                    "adaptive-tracking-dagger-only-s<k>.pt (drl-tracking-dagger-only), "
                    "adaptive-loop-flag-23-only-s<k>.pt (drl-loop-flag-23-only), "
-                   "adaptive-gentlest-only-s<k>.pt (drl-gentlest-only) and "
+                   "adaptive-gentlest-only-s<k>.pt (drl-gentlest-only), "
+                   "adaptive-loop-stratified-only-s<k>.pt (drl-loop-stratified-only) and "
                    "paper-s<k>.pt (drl-paper) (when "
                    "omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
@@ -197,7 +198,7 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "drl-final,drl-15k,drl-teacher,drl-teacher-only,drl-dagger-only,drl-robust-only,"
                    "drl-shield-free-only,drl-perturbed-only,drl-shield-free-32-only,"
                    "drl-shield-free-dagger-only,drl-loop-flag-only,drl-tracking-dagger-only,"
-                   "drl-loop-flag-23-only,drl-gentlest-only,drl-paper "
+                   "drl-loop-flag-23-only,drl-gentlest-only,drl-loop-stratified-only,drl-paper "
                    "(default: all)")
     p.add_argument("--conditions", type=_csv, metavar="C[,C]",
                    help="a subset of the suite's conditions (default: the whole suite)")

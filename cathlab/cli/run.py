@@ -310,9 +310,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "of the loop's topology in view (adaptive-loop-flag), with "
                          "roll-ins through the first tracking windows too "
                          "(adaptive-tracking-dagger), the loop-flag one taught on 23 "
-                         "draws (adaptive-loop-flag-23), or that one with each draw's "
+                         "draws (adaptive-loop-flag-23), that one with each draw's "
                          "gentlest surviving set among its label's candidates "
-                         "(adaptive-gentlest)")
+                         "(adaptive-gentlest), or on 16 loop draws and 7 slave-side ones "
+                         "(adaptive-loop-stratified)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

@@ -114,6 +114,10 @@ class DrlConfig:
             frictionless twin, to pick a label that holds on both (0: off, the best set on the
             draw is the label; :func:`tuner.drl.teacher.robust_set`).
         teacher_twin_candidates: how many of a draw's best sets are held on its twin.
+        teacher_loop_draws: of the ``teacher_draws``, how many are loop draws (the PID beside
+            the master), the others slave-side ones: the teacher's seed stream is walked in
+            order and a draw of a topology already full is passed over (its reset takes no env
+            step; :func:`tuner.drl.teacher.teacher_draw_seeds`). 0: the draws as they come.
         teacher_twin_gentlest: the last of the ``teacher_twin_candidates`` is the gentlest
             surviving set (the least kp, then kd, then ki), when the others do not include it
             (:func:`tuner.drl.teacher.twin_candidates`): a set the label can fall back to where
@@ -176,6 +180,7 @@ class DrlConfig:
     teacher_twin_steps: int = 0
     teacher_twin_candidates: int = 6
     teacher_twin_gentlest: bool = False
+    teacher_loop_draws: int = 0
     teacher_shield_free: bool = False
     teacher_random_roll_ins: int = 0
 
@@ -247,6 +252,7 @@ class DrlConfig:
         _int("teacher_twin_steps", self.teacher_twin_steps, 0)
         _int("teacher_twin_candidates", self.teacher_twin_candidates, 1)
         _int("teacher_random_roll_ins", self.teacher_random_roll_ins, 0, 100)
+        _int("teacher_loop_draws", self.teacher_loop_draws, 0, self.teacher_draws)
         if self.teacher_draws and self.actions != "grid":
             raise ValueError(f"DrlConfig.teacher_draws = {self.teacher_draws!r} with actions = "
                              f"{self.actions!r}: the teacher demonstrates grid sets; expected "
@@ -457,3 +463,14 @@ PRESETS["adaptive-loop-flag-23"] = replace(PRESETS["adaptive-loop-flag"], env_st
 #:   Set after ``adaptive-loop-flag-23``'s held-out results (its 100 ms loop unstable for 3
 #:   seeds), from those training-draw checks, before any result of its own.
 PRESETS["adaptive-gentlest"] = replace(PRESETS["adaptive-loop-flag-23"], teacher_twin_gentlest=True)
+#: * ``adaptive-loop-stratified``: ``adaptive-loop-flag-23`` whose 23 draws are 16 loop draws and
+#:   7 slave-side ones (``teacher_loop_draws``: the teacher's seed stream walked in order, a
+#:   draw of a full topology passed over at no env step); the same budgets. Why: more loop
+#:   draws were the one change that helped the loops (16 draws to 23: 6-10 loop draws a seed to
+#:   11-14, and the 50 ms loop from 2 seeds past 2 mm to none), while the slave side stayed
+#:   stable on the 6-10 slave-side draws of ``adaptive-loop-flag`` (every seed to the end of
+#:   all 27 fresh slave-side ``[train]`` draws); 23 draws give 9-12 of them. Set after
+#:   ``adaptive-gentlest``'s held-out results (its loops worse than ``adaptive-loop-flag-23``'s),
+#:   before any result of its own; it does not take the gentlest candidate.
+PRESETS["adaptive-loop-stratified"] = replace(PRESETS["adaptive-loop-flag-23"],
+                                              teacher_loop_draws=16)

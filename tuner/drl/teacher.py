@@ -13,6 +13,8 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
    windows on that draw (``reset(options={"draw": d, "zero_first": 0})``: the same plant, link
    and setpoints for every set, no zero-setpoint turns). The best set is the surviving one with
    the least mean final error; a draw on which none survives gives no demonstration.
+   ``teacher_loop_draws`` = L > 0 stratifies the draws: L loop draws and the rest slave-side,
+   the first of each in the seed stream (:func:`teacher_draw_seeds`).
 
    **Robust labels, optional** (``teacher_twin_steps`` > 0). The ``teacher_twin_candidates``
    best sets are also held for ``teacher_twin_steps`` windows on the draw's frictionless twin
@@ -285,6 +287,37 @@ def teacher_seeds(seed: int, count: int) -> list[int]:
     return [int(v % (2**31 - 1)) for v in state]
 
 
+#: draws a stratified teacher looks through per draw it needs before it gives up
+DRAWS_LOOKED_AT = 50
+
+
+def teacher_draw_seeds(env: Any, seed: int, config: Any) -> list[int]:
+    """The episode seeds of the teacher's ``config.teacher_draws`` draws: :func:`teacher_seeds`,
+    or with ``config.teacher_loop_draws`` = L > 0 the first L of that stream whose draw puts the
+    PID beside the master and the first ``teacher_draws - L`` whose draw does not, in stream
+    order (so a draw taken unstratified is taken here too while its topology has room).
+    ``env.reset(seed=s)`` tells a seed's draw; it takes no env step."""
+    n, loops = config.teacher_draws, config.teacher_loop_draws
+    if not loops:
+        return teacher_seeds(seed, n)
+    want = {"master": loops, "slave": n - loops}
+    out = []
+    looked = teacher_seeds(seed, DRAWS_LOOKED_AT * n)
+    for s in looked:
+        env.reset(seed=s)
+        if env.last_draw is None:
+            raise ValueError("the teacher needs an env with a [train] table (env.last_draw is None)")
+        topology = env.last_draw.topology
+        if want[topology] > 0:
+            want[topology] -= 1
+            out.append(s)
+            if len(out) == n:
+                return out
+    raise ValueError(f"DrlConfig.teacher_loop_draws = {loops}: the env's [train] table drew "
+                     f"{want['master']} too few loop draws and {want['slave']} too few slave-side "
+                     f"ones in {len(looked)} draws (train.topologies must hold the ones asked for)")
+
+
 def roll_ins(config: Any) -> list[int]:
     """The DAgger roll-in lengths of one draw and round: 1 .. ``teacher_dagger_switch`` turns,
     each shorter than an episode."""
@@ -365,7 +398,7 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
                                n_features=cfg.n_features, n_actions=cfg.n_actions)
     table = ACTION_SETS[cfg.actions]
     rows, taught, env_steps = [], [], 0
-    for s in teacher_seeds(agent.seed, cfg.teacher_draws):
+    for s in teacher_draw_seeds(env, agent.seed, cfg):
         env.reset(seed=s)  # draws the episode's plant and link; no step is taken
         draw = env.last_draw
         if draw is None:
