@@ -456,7 +456,7 @@ PRESETS["adaptive-loop-flag-23"] = replace(PRESETS["adaptive-loop-flag"], env_st
 #:   of sets). Why: of ``adaptive-loop-flag-23``'s 63 loop draws over its five seeds, 8 have no
 #:   label (every one of the six best sets diverges on the twin), 6 of them loops of 73-100 ms,
 #:   and its greedy failures on fresh ``[train]`` loop draws (seeds 0 and 3, not held out) lean
-#:   to the slow loops: 8 of 13 at 67-92 ms (a third of the draws). On those slow loops the six
+#:   to the slow loops: 9 of 13 at 67-92 ms (a third of the draws). On those slow loops the six
 #:   best sets are kp 0.8 sets, or kp 0.2 with kd 3-10; on 3 of the 4 unlabelled slow loops of
 #:   seeds 0 and 1, a kp 0.2, kd 0.2 set holds on the twin (checked on those training draws; on
 #:   the fourth the check's candidate had ki 1.5, so the order then takes the least ki too).
