@@ -135,7 +135,7 @@ def verdicts(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]
                 e = np.array([_f(r, "final_error_mm") for r in cells[method]])
                 zn = np.array([_f(r, "final_error_mm") for r in cells.get("zn", [])])
                 orc = np.array([_f(r, "final_error_mm") for r in cells.get("oracle", [])])
-                stable = not any(r["unstable"] in ("1", "True", True) for r in cells[method])
+                stable = not any(map(_unstable, cells[method]))
                 m_iqm = iqm(e)
                 checks.append({
                     "condition": c, "iqm_mm": m_iqm,
@@ -157,16 +157,46 @@ def _fmt(x: float) -> str:
     return f"{x:.2e}" if abs(x) < 1e-3 else f"{x:.4f}"
 
 
+def _unstable(row: dict[str, Any]) -> bool:
+    """Whether a results row's run left 2 mm (the CSV's ``"1"``, or a bool in memory)."""
+    return row["unstable"] in ("1", "True", True)
+
+
+def _counts(runs: list[dict[str, Any]]) -> tuple[int, int, int, int]:
+    """``(runs past 2 mm, runs, training seeds with one, training seeds)`` of ``runs``."""
+    bad = [r for r in runs if _unstable(r)]
+    return (len(bad), len(runs), len({r["train_seed"] for r in bad}),
+            len({r["train_seed"] for r in runs}))
+
+
 def unstable_counts(rows: list[dict[str, Any]]) -> dict[str, dict[str, tuple[int, int, int, int]]]:
     """Per condition and method: ``(runs past 2 mm, runs, training seeds with one, training
     seeds)``. A rate needs the counts: the table's ``!`` says only that one run left 2 mm."""
-    out: dict[str, dict[str, tuple[int, int, int, int]]] = {}
-    for c, cells in _by(rows).items():
-        for m, runs in cells.items():
-            bad = [r for r in runs if r["unstable"] in ("1", "True", True)]
-            out.setdefault(c, {})[m] = (len(bad), len(runs), len({r["train_seed"] for r in bad}),
-                                        len({r["train_seed"] for r in runs}))
-    return out
+    return {c: {m: _counts(runs) for m, runs in cells.items()} for c, cells in _by(rows).items()}
+
+
+def _condition_table(by: dict[str, dict[str, list[dict[str, Any]]]], methods: list[str],
+                     cell: Any) -> list[str]:
+    """A markdown table, one row per condition of ``by`` (in family order) and one column per
+    method: ``cell(method, runs)``, or blank where the method has no runs there."""
+    lines = ["| family | condition | " + " | ".join(methods) + " |",
+             "|---|---|" + "---|" * len(methods)]
+    for fam, conds in FAMILIES.items():
+        for c in conds:
+            if c in by:
+                cells = [cell(m, by[c][m]) if by[c].get(m) else "" for m in methods]
+                lines.append(f"| {fam} | {c} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _iqm_cell(method: str, runs: list[dict[str, Any]]) -> str:
+    point, lo, hi = iqm_ci(np.array([_f(r, "final_error_mm") for r in runs]))
+    return f"{_fmt(point)} [{_fmt(lo)}, {_fmt(hi)}]{'!' if any(map(_unstable, runs)) else ''}"
+
+
+def _unstable_cell(method: str, runs: list[dict[str, Any]]) -> str:
+    k, n, ks, ns = _counts(runs)
+    return f"{k}/{n}" + ("" if method in FIXED else f" ({ks}/{ns})")
 
 
 def table_md(rows: list[dict[str, Any]]) -> str:
@@ -180,41 +210,10 @@ def table_md(rows: list[dict[str, Any]]) -> str:
     lines = ["# Benchmark", "",
              "Scored final error (mm) per condition: IQM [95 % stratified-bootstrap CI] over "
              "runs (training seeds x evaluation seeds); `!` marks a condition where some run was "
-             "unstable (max error > 2 mm).", "",
-             "| family | condition | " + " | ".join(methods) + " |",
-             "|---|---|" + "---|" * len(methods)]
-    for fam, conds in FAMILIES.items():
-        for c in conds:
-            if c not in by:
-                continue
-            cells = []
-            for m in methods:
-                runs = by[c].get(m, [])
-                if not runs:
-                    cells.append("")
-                    continue
-                e = np.array([_f(r, "final_error_mm") for r in runs])
-                point, lo, hi = iqm_ci(e)
-                bad = "!" if any(r["unstable"] in ("1", "True", True) for r in runs) else ""
-                cells.append(f"{_fmt(point)} [{_fmt(lo)}, {_fmt(hi)}]{bad}")
-            lines.append(f"| {fam} | {c} | " + " | ".join(cells) + " |")
-    counts = unstable_counts(rows)
+             "unstable (max error > 2 mm).", "", *_condition_table(by, methods, _iqm_cell)]
     lines += ["", "Runs past 2 mm per condition: unstable runs / runs, and for a learned method "
               "the training seeds with one / its training seeds.", "",
-              "| family | condition | " + " | ".join(methods) + " |",
-              "|---|---|" + "---|" * len(methods)]
-    for fam, conds in FAMILIES.items():
-        for c in conds:
-            if c not in counts:
-                continue
-            cells = []
-            for m in methods:
-                if m not in counts[c]:
-                    cells.append("")
-                    continue
-                k, n, ks, ns = counts[c][m]
-                cells.append(f"{k}/{n}" + ("" if m in FIXED else f" ({ks}/{ns})"))
-            lines.append(f"| {fam} | {c} | " + " | ".join(cells) + " |")
+              *_condition_table(by, methods, _unstable_cell)]
     lines += ["", "Normalised scores per family: IQM [95 % CI] of ZN's error / the method's "
               "(> 1 beats ZN) and of the oracle's error / the method's (1: the best fixed "
               "PID), over the family's conditions x training seeds.", "",
@@ -276,7 +275,7 @@ def seed_table(rows: list[dict[str, Any]], against: str = "zn") -> list[dict[str
                 wins += e < b
                 ties += e == b
                 logs.append(math.log(max(e, 1e-9) / max(b, 1e-9)))
-                stable &= not any(r["unstable"] in ("1", "True", True) for r in runs)
+                stable &= not any(map(_unstable, runs))
                 worst = max(worst, max(_f(r, "max_error_mm") for r in runs))
             if n:
                 out.append({"method": m, "train_seed": int(ts), "conditions": n, "wins": wins,
