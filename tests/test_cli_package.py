@@ -79,13 +79,8 @@ def test_python_m_experiments_x_is_the_cathlab_command(module):
     assert shim.stdout == cli.stdout and f"usage: cathlab {command}" in cli.stdout
 
 
-def _action(command: str, dest: str) -> argparse.Action:
-    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    return next(a for a in sub.choices[command]._actions if a.dest == dest)
-
-
 def _help(command: str, dest: str) -> str:
-    return " ".join(_action(command, dest).help.split())
+    return " ".join(_options(command)[dest].help.split())
 
 
 def test_the_help_names_every_agent_preset_and_every_learned_method_with_its_files():
@@ -105,7 +100,7 @@ def test_the_help_names_every_agent_preset_and_every_learned_method_with_its_fil
     assert listed == list(PRESETS), listed
     from experiments.benchmark import SUITES
 
-    assert tuple(_action("benchmark", "suite").choices) == tuple(SUITES)
+    assert tuple(_options("benchmark")["suite"].choices) == tuple(SUITES)
     policies, methods = _help("benchmark", "policies"), _help("benchmark", "methods")
     for method, prefix in POLICY_PREFIXES.items():
         assert f"{prefix}-s<k>.pt ({method})" in policies, method
