@@ -41,7 +41,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   it; ``drl-gentlest-only``: that one with each draw's gentlest surviving set among the labels'
   twin candidates (preset ``adaptive-gentlest``), stopped after its teacher;
   ``drl-loop-stratified-only``: the loop-flag teacher on 16 loop draws and 7 slave-side ones
-  (preset ``adaptive-loop-stratified``), stopped after its teacher; ``drl-paper``: the paper's
+  (preset ``adaptive-loop-stratified``), stopped after its teacher; ``drl-loop-cap-only``: that
+  one with the teacher's loop-delay cap on its actions (preset ``adaptive-loop-cap``,
+  :mod:`tuner.drl.loopcap`), stopped after its teacher; ``drl-paper``: the paper's
   agent),
   evaluated as deployed (the live tuner in the tuner node).
 
@@ -106,6 +108,9 @@ SUITES: dict[str, Suite] = {
     #: the two loop conditions on 20 evaluation seeds disjoint from ``full``'s: how often a
     #: method leaves 2 mm there (``full``'s 3 seeds per training seed are few for a rate)
     "loops": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_004, 10_024))),
+    #: the same on 20 more evaluation seeds, disjoint from both: ``loops`` was looked at run by
+    #: run to design the loop-delay cap (``adaptive-loop-cap``), so it judges the cap here
+    "loops-fresh": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_024, 10_044))),
 }
 
 
@@ -345,6 +350,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-loop-flag-23-only": "adaptive-loop-flag-23-only",
                    "drl-gentlest-only": "adaptive-gentlest-only",
                    "drl-loop-stratified-only": "adaptive-loop-stratified-only",
+                   "drl-loop-cap-only": "adaptive-loop-cap-only",
                    "drl-paper": "paper"}
 
 

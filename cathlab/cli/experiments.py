@@ -169,7 +169,7 @@ def run_recording_plot(mod: ModuleType, options: dict[str, Any]) -> int:
 
 
 def add_benchmark(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--suite", choices=("small", "full", "nominal", "loops"),
+    p.add_argument("--suite", choices=("small", "full", "nominal", "loops", "loops-fresh"),
                    help="condition suite (experiments/benchmark.py SUITES; default full)")
     p.add_argument("--out", type=Path, help="output folder (default results/benchmark)")
     p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
@@ -190,7 +190,8 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "adaptive-tracking-dagger-only-s<k>.pt (drl-tracking-dagger-only), "
                    "adaptive-loop-flag-23-only-s<k>.pt (drl-loop-flag-23-only), "
                    "adaptive-gentlest-only-s<k>.pt (drl-gentlest-only), "
-                   "adaptive-loop-stratified-only-s<k>.pt (drl-loop-stratified-only) and "
+                   "adaptive-loop-stratified-only-s<k>.pt (drl-loop-stratified-only), "
+                   "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-only) and "
                    "paper-s<k>.pt (drl-paper) (when "
                    "omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
@@ -198,7 +199,8 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "drl-final,drl-15k,drl-teacher,drl-teacher-only,drl-dagger-only,drl-robust-only,"
                    "drl-shield-free-only,drl-perturbed-only,drl-shield-free-32-only,"
                    "drl-shield-free-dagger-only,drl-loop-flag-only,drl-tracking-dagger-only,"
-                   "drl-loop-flag-23-only,drl-gentlest-only,drl-loop-stratified-only,drl-paper "
+                   "drl-loop-flag-23-only,drl-gentlest-only,drl-loop-stratified-only,drl-loop-cap-only,"
+                   "drl-paper "
                    "(default: all)")
     p.add_argument("--conditions", type=_csv, metavar="C[,C]",
                    help="a subset of the suite's conditions (default: the whole suite)")

@@ -37,9 +37,11 @@ from torch import nn
 
 from tuner.drl.bounding import BoundingActor, PolicyState
 from tuner.drl.config import DrlConfig
+from tuner.drl.loopcap import LoopCap
 from tuner.drl.networks import QNetwork, masked_argmax, masked_max
 from tuner.drl.replay import Batch, ReplayBuffer
 from tuner.drl.spec import EnvSpec
+from tuner.features import FEATURE_SETS
 
 
 def build_network(config: DrlConfig, *, seed: int = 0) -> QNetwork:
@@ -134,6 +136,9 @@ class DqnAgent:
         self._demo_nstep: deque[tuple[np.ndarray, int, float, np.ndarray, bool, np.ndarray]] = deque()
         #: What the teacher did (set by :func:`tuner.drl.teacher.teach`; saved with the policy).
         self.teacher: dict[str, Any] | None = None
+        #: The loop-delay cap on its actions (:mod:`tuner.drl.loopcap`; set by the teacher with
+        #: ``teacher_loop_cap``, saved in its record), ``None``: no cap.
+        self.loop_cap: LoopCap | None = None
 
     @classmethod
     def from_weights(cls, config: DrlConfig, spec: EnvSpec, state_dict: dict, *,
@@ -158,9 +163,11 @@ class DqnAgent:
 
     # -- acting --------------------------------------------------------------------------------
     def new_state(self) -> PolicyState:
-        """An empty per-run state (window, commanded gains) for this agent's bounds."""
+        """An empty per-run state (window, commanded gains) for this agent's bounds (and
+        its :attr:`loop_cap`)."""
         return PolicyState(self.bounding, window=self.config.window,
-                           n_features=self.config.n_features)
+                           n_features=self.config.n_features, cap=self.loop_cap,
+                           features=FEATURE_SETS[self.config.features])
 
     @property
     def epsilon(self) -> float:

@@ -37,6 +37,8 @@ import numpy as np
 
 from slave import Gains
 from tuner.actions import ACTION_NAMES, DISCRETE_ACTIONS, N_ACTIONS, GainRule
+from tuner.drl.loopcap import LoopCap
+from tuner.features import LATENCY_UNIT_S
 
 __all__ = ["ACTION_NAMES", "DISCRETE_ACTIONS", "N_ACTIONS", "BoundingActor", "PolicyState"]
 
@@ -57,12 +59,22 @@ class PolicyState:
         ([[1.0, 2.0], [1.0, 2.0], [3.0, 4.0]], 0.125)
     """
 
-    def __init__(self, bounding: BoundingActor, *, window: int, n_features: int) -> None:
+    def __init__(self, bounding: BoundingActor, *, window: int, n_features: int,
+                 cap: LoopCap | None = None, features: tuple[str, ...] | None = None) -> None:
         self.bounding = bounding
         self.window = int(window)
         self.n_features = int(n_features)
         self._stack = np.zeros((self.window, self.n_features), dtype=np.float32)
         self.log_gains = np.zeros(3)
+        self._pushed = 0  # windows pushed since begin (the reset observation is not one)
+        #: The loop-delay cap (:mod:`tuner.drl.loopcap`), applied when the loop flag is on.
+        self.cap = cap
+        self._cap_at: tuple[int, int] | None = None
+        if cap is not None:
+            names = tuple(features or ())
+            if "loop" not in names or "loop_latency" not in names or len(names) != self.n_features:
+                raise ValueError(f"a loop cap needs the loop and loop_latency features; got {names}")
+            self._cap_at = (names.index("loop"), names.index("loop_latency"))
 
     def _check(self, obs: np.ndarray) -> np.ndarray:
         o = np.asarray(obs, dtype=np.float32)
@@ -74,6 +86,7 @@ class PolicyState:
         """Start of a run: the window is ``obs`` repeated (nothing happened before)."""
         self._stack[:] = self._check(obs)
         self.log_gains = self.bounding.start(gains)
+        self._pushed = 0
 
     def command(self, action: int) -> Gains:
         """Apply ``action`` to the commanded gains and return them."""
@@ -85,6 +98,7 @@ class PolicyState:
         o = self._check(obs)
         self._stack[:-1] = self._stack[1:]
         self._stack[-1] = o
+        self._pushed = min(self._pushed + 1, self.window)
 
     def observe(self, action: int, obs: np.ndarray) -> None:
         """``command(action)`` then ``push(obs)``: one env step as the agent sees it."""
@@ -96,8 +110,23 @@ class PolicyState:
         return self._stack.copy()
 
     def mask(self) -> np.ndarray:
-        """Allowed actions at the commanded gains."""
-        return self.bounding.mask(self.log_gains)
+        """Allowed actions at the commanded gains (and, with a :attr:`cap` and the loop flag
+        on, on the loop latency measured: :meth:`loop_latency_s`)."""
+        m = self.bounding.mask(self.log_gains)
+        latency = self.loop_latency_s()
+        if latency is not None:
+            m &= self.cap.mask(self.bounding, self.log_gains, latency)
+        return m
+
+    def loop_latency_s(self) -> float | None:
+        """The loop delay the cap acts on: ``None`` without a cap or with the loop flag off;
+        the longest ``loop_latency`` of the windows in the stack; before any window, the cap's
+        :attr:`~tuner.drl.loopcap.LoopCap.unknown_s`."""
+        if self._cap_at is None or self._stack[-1, self._cap_at[0]] < 0.5:
+            return None
+        if not self._pushed:
+            return self.cap.unknown_s
+        return float(self._stack[-self._pushed:, self._cap_at[1]].max()) * LATENCY_UNIT_S
 
     @property
     def gains(self) -> Gains:

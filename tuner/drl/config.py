@@ -122,6 +122,11 @@ class DrlConfig:
             surviving set (the least kp, then kd, then ki), when the others do not include it
             (:func:`tuner.drl.teacher.twin_candidates`): a set the label can fall back to where
             every faster one diverges on the twin (off: the best ranked sets only).
+        teacher_loop_cap: after its probes the teacher fits a loop-delay cap on the agent's
+            actions (:mod:`tuner.drl.loopcap`: a grid set that diverged on a taught loop no
+            longer than the one measured is masked, on the loop topology only), used from the
+            DAgger roll-ins on, saved with the policy and applied when it is deployed. Needs the
+            ``"adaptive-loop"`` features (the loop flag and latency). No env step of its own.
         teacher_shield_free: labels must hold without the stability shield: each teacher probe
             starts with one zero-setpoint turn, and one on which the shield trips counts as
             diverged (:func:`tuner.drl.teacher.probe`; off: a probe scores whatever gains the
@@ -181,6 +186,7 @@ class DrlConfig:
     teacher_twin_candidates: int = 6
     teacher_twin_gentlest: bool = False
     teacher_loop_draws: int = 0
+    teacher_loop_cap: bool = False
     teacher_shield_free: bool = False
     teacher_random_roll_ins: int = 0
 
@@ -230,7 +236,7 @@ class DrlConfig:
             raise ValueError(f"DrlConfig.loss = {self.loss!r}: expected one of {', '.join(LOSSES)}")
         _num("max_grad_norm", self.max_grad_norm, "a norm >= 0 (0 disables)", self.max_grad_norm >= 0)
         for name in ("double_dqn", "dueling", "shield", "teacher_shield_free",
-                     "teacher_twin_gentlest"):
+                     "teacher_twin_gentlest", "teacher_loop_cap"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected a bool")
         _int("torch_threads", self.torch_threads, 1, 256)
@@ -253,6 +259,11 @@ class DrlConfig:
         _int("teacher_twin_candidates", self.teacher_twin_candidates, 1)
         _int("teacher_random_roll_ins", self.teacher_random_roll_ins, 0, 100)
         _int("teacher_loop_draws", self.teacher_loop_draws, 0, self.teacher_draws)
+        if self.teacher_loop_cap and (not self.teacher_draws or self.features != "adaptive-loop"):
+            raise ValueError(f"DrlConfig.teacher_loop_cap = True with teacher_draws = "
+                             f"{self.teacher_draws!r} and features = {self.features!r}: the cap is "
+                             "fitted by the teacher and reads the loop flag; expected "
+                             "teacher_draws >= 1 and features='adaptive-loop'")
         if self.teacher_draws and self.actions != "grid":
             raise ValueError(f"DrlConfig.teacher_draws = {self.teacher_draws!r} with actions = "
                              f"{self.actions!r}: the teacher demonstrates grid sets; expected "
@@ -474,3 +485,14 @@ PRESETS["adaptive-gentlest"] = replace(PRESETS["adaptive-loop-flag-23"], teacher
 #:   before any result of its own; it does not take the gentlest candidate.
 PRESETS["adaptive-loop-stratified"] = replace(PRESETS["adaptive-loop-flag-23"],
                                               teacher_loop_draws=16)
+#: * ``adaptive-loop-cap``: ``adaptive-loop-stratified`` with the teacher's loop-delay cap on
+#:   the agent's actions (``teacher_loop_cap``, :mod:`tuner.drl.loopcap`: a grid set that
+#:   diverged on a taught loop no longer than the measured one is masked); the same budgets
+#:   (the cap reuses the probes). Why: ``adaptive-loop-stratified`` seed 0 on a held-out 50 ms
+#:   loop picks kp 3 and kp 10 sets during the zero-setpoint turns with the loop's latency in
+#:   view (the shield trips five times, 20 mm), while no kp 3 or 10 set held on its taught 49
+#:   and 89 ms loops. Designed after ``adaptive-loop-stratified``'s held-out results and that
+#:   trace (of a ``loops``-suite run, so that suite's seeds are no longer held out for it; it is
+#:   judged on the ``loops-fresh`` suite's), before any result of its own. The cap has no
+#:   setting to tune.
+PRESETS["adaptive-loop-cap"] = replace(PRESETS["adaptive-loop-stratified"], teacher_loop_cap=True)

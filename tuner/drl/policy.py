@@ -57,6 +57,7 @@ from tuner.drl.agent import DqnAgent, build_network, greedy_action
 from tuner.drl.bounding import BoundingActor, PolicyState
 from tuner.drl.config import DrlConfig
 from tuner.drl.errors import PolicyError, PolicyNotFoundError
+from tuner.drl.loopcap import LoopCap
 from tuner.drl.spec import EnvSpec
 from tuner.features import FEATURE_SETS
 from tuner.files import atomic_write
@@ -65,7 +66,7 @@ FORMAT = "cathlab-drl-policy"
 FORMAT_VERSION = 1
 #: Metadata keys written by :func:`save_policy` itself (a caller cannot override them).
 RESERVED_KEYS = ("format", "format_version", "config", "env_spec", "observation", "actions",
-                 "versions", "seed", "env_kwargs", "teacher")
+                 "versions", "seed", "env_kwargs", "teacher", "loop_cap")
 
 
 def jsonable(obj: Any) -> Any:
@@ -157,6 +158,8 @@ def save_policy(agent: DqnAgent, path: str | Path, metadata: dict[str, Any] | No
         "env_kwargs": jsonable(agent.env_kwargs),
         # what the teacher did (tuner.drl.teacher), None without one
         "teacher": jsonable(agent.teacher),
+        # the loop-delay cap on its actions (tuner.drl.loopcap), None without one
+        "loop_cap": None if agent.loop_cap is None else agent.loop_cap.to_dict(),
     }
     payload = {
         "format": FORMAT,
@@ -195,6 +198,9 @@ class Policy:
         self.metadata = metadata
         self.path = path
         self.bounding = BoundingActor(spec.bounds, spec.discrete_factor, actions=spec.actions)
+        #: The loop-delay cap on its actions (:mod:`tuner.drl.loopcap`), or ``None``.
+        cap = metadata.get("loop_cap")
+        self.loop_cap = None if cap is None else LoopCap.from_dict(cap)
 
     @classmethod
     def from_agent(cls, agent: DqnAgent) -> Policy:
@@ -202,11 +208,14 @@ class Policy:
         net = build_network(agent.config)
         net.load_state_dict(agent.online.state_dict())
         net.requires_grad_(False)
-        return cls(net, agent.config, agent.spec, {"seed": agent.seed})
+        pol = cls(net, agent.config, agent.spec, {"seed": agent.seed})
+        pol.loop_cap = agent.loop_cap
+        return pol
 
     def new_state(self) -> PolicyState:
         return PolicyState(self.bounding, window=self.config.window,
-                           n_features=self.config.n_features)
+                           n_features=self.config.n_features, cap=self.loop_cap,
+                           features=FEATURE_SETS[self.config.features])
 
     def greedy(self, stack: np.ndarray, mask: np.ndarray) -> int:
         """The allowed action with the largest Q-value."""
@@ -224,6 +233,7 @@ class Policy:
         """A learning agent that starts from these weights (for online tuning)."""
         agent = DqnAgent.from_weights(self.config, self.spec, self.net.state_dict(), seed=seed)
         agent.env_kwargs = dict(self.metadata.get("env_kwargs") or {})
+        agent.loop_cap = self.loop_cap
         return agent
 
 
@@ -320,4 +330,7 @@ def load_policy(path: str | Path) -> Policy:
         raise PolicyError(f"policy file {path} is corrupt: non-finite weights in {bad}")
     net.load_state_dict(state_dict)
     net.requires_grad_(False)
-    return Policy(net, config, spec, meta, path=path)
+    try:
+        return Policy(net, config, spec, meta, path=path)
+    except (TypeError, ValueError) as exc:  # a malformed loop_cap
+        raise PolicyError(f"policy file {path} is incompatible: {exc}") from exc

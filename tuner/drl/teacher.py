@@ -77,6 +77,18 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
    failures (39), no earlier: the failures are not states the taught draws' demonstrations
    miss (README).
 
+5. **A loop-delay cap, optional** (``teacher_loop_cap``). After the probes, the loop draws'
+   held sets (those that survived the draw's probe and, among the twin candidates, the twin's)
+   fit :class:`tuner.drl.loopcap.LoopCap`: per set, the longest loop it held on short of the
+   shortest one it diverged on. The agent's masks apply it from the DAgger roll-ins on, and the
+   saved policy carries it. No env step of its own (the probes' results, reused). Why:
+   ``adaptive-loop-stratified`` seed 0 on a held-out 50 ms loop (loops suite, eval seed 10006;
+   looked at after that suite's results) picks (0.8, 0.3, 0.8) first, then (3, 0.05, 3) and
+   (10, 0.3, 10) during the blind zero-setpoint turns with the loop's latency in view; the
+   shield trips five times and the error reaches 20 mm. On its 16 taught loop draws no set of
+   kp 3 or 10 held on the 49 ms loop, nor on the 89 ms one: the teacher had seen those sets
+   diverge, and the policy's net does not carry what its labels say to the loops between.
+
 Every env step the teacher takes (probes and demonstrations) is counted in
 ``agent.teacher["env_steps"]``, apart from the agent's own ``agent.steps``: a sample-efficiency
 claim must add both.
@@ -96,6 +108,7 @@ import numpy as np
 
 from tuner.actions import ACTION_SETS, GRID, SET
 from tuner.drl.agent import DqnAgent
+from tuner.drl.loopcap import fit_loop_cap
 from tuner.drl.replay import ReplayBuffer
 
 
@@ -202,19 +215,21 @@ def twin_candidates(ranked: list[tuple[float, int]], count: int, *, gentlest: bo
 
 
 def robust_set(env: Any, draw: Any, ranked: list[tuple[float, int]], *, seed: int, steps: int,
-               candidates: int, shield_free: bool = False,
+               candidates: int, shield_free: bool = False, failed: list[int] | None = None,
                ) -> tuple[int | None, float, float, int]:
     """Of the first ``candidates`` of ``ranked`` (:func:`ranked_sets` on ``draw``), the one
     whose worse mean error, on the draw or held ``steps`` windows on its :func:`twin`, is least
     (``None`` when every one diverges on the twin; ties to the better ranked): ``(action, its
     error on the draw, on the twin, env steps the twin probes took)``. ``shield_free`` as in
-    :func:`probe`."""
+    :func:`probe`; ``failed``, when given, collects the candidates that diverged on the twin."""
     best, best_score, best_mm, best_twin, used = None, math.inf, math.inf, math.inf, 0
     frictionless = twin(draw)
     for mm, a in ranked[:candidates]:
         ok, twin_mm, n = probe(env, frictionless, a, seed=seed, steps=steps,
                                 shield_free=shield_free)
         used += n
+        if not ok and failed is not None:
+            failed.append(a)
         if ok and max(mm, twin_mm) < best_score:
             best, best_score, best_mm, best_twin = a, max(mm, twin_mm), mm, twin_mm
     return best, best_mm, best_twin, used
@@ -398,6 +413,7 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
                                n_features=cfg.n_features, n_actions=cfg.n_actions)
     table = ACTION_SETS[cfg.actions]
     rows, taught, env_steps = [], [], 0
+    loops: list[tuple[float, set[int]]] = []  # teacher_loop_cap: (loop delay, the sets held)
     for s in teacher_draw_seeds(env, agent.seed, cfg):
         env.reset(seed=s)  # draws the episode's plant and link; no step is taken
         draw = env.last_draw
@@ -408,16 +424,21 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
         a, mm = (ranked[0][1], ranked[0][0]) if ranked else (None, math.inf)
         row = {"seed": s, "topology": draw.topology, "best": None, "best_mm": None,
                "demo_steps": 0}
+        failed: list[int] = []  # candidates that diverged on the twin
         if cfg.teacher_twin_steps:  # robust labels (module docstring, 1.)
             row.update(plain_best=list(GRID[table[a][1]]) if ranked else None, twin_mm=None)
             pool = twin_candidates(ranked, cfg.teacher_twin_candidates,
                                    gentlest=cfg.teacher_twin_gentlest, actions=cfg.actions)
             a, mm, twin_mm, n = robust_set(env, draw, pool, seed=s, steps=cfg.teacher_twin_steps,
                                            candidates=len(pool),
-                                           shield_free=cfg.teacher_shield_free)
+                                           shield_free=cfg.teacher_shield_free, failed=failed)
             used += n
             if a is not None:
                 row["twin_mm"] = twin_mm
+        if cfg.teacher_loop_cap and draw.topology == "master":  # the cap's data (loopcap)
+            held = sorted({table[x][1] for _, x in ranked} - {table[x][1] for x in failed})
+            loops.append((draw.loop_delay_s, set(held)))
+            row.update(loop_delay_s=draw.loop_delay_s, held=held)
         env_steps += used
         n = 0  # no survivor: no demonstration on this draw
         if a is not None:
@@ -437,6 +458,12 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
         rows.append(row)
         if progress is not None:
             progress.update(used + n)
+    if cfg.teacher_loop_cap:  # before the DAgger roll-ins, which then act under it
+        if not loops:
+            raise ValueError("DrlConfig.teacher_loop_cap: none of the teacher's "
+                             f"{cfg.teacher_draws} draws is a loop draw; the [train] table's "
+                             "topologies must include \"master\"")
+        agent.loop_cap = fit_loop_cap(loops, sets=len(actions))
     losses = agent.pretrain(cfg.pretrain_steps) if len(agent.demos) else []
     dagger = []
     for _ in range(cfg.teacher_dagger_rounds if taught else 0):  # DAgger (module docstring, 4.)
