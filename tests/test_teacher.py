@@ -320,6 +320,9 @@ def test_a_label_that_diverges_on_the_twin_is_never_chosen():
     assert (a, mm, twin_mm) == (alive[0], 1.0, held[alive[0]][1])
     assert used == held[dead[0]][2] + held[alive[0]][2]
     assert robust_set(env, draw, ranked[:1], seed=21, steps=8, candidates=2)[0] is None
+    failed: list[int] = []  # the candidates that diverged on the twin, when asked for
+    robust_set(env, draw, ranked, seed=21, steps=8, candidates=2, failed=failed)
+    assert failed == [dead[0]]
     assert robust_set(env, draw, ranked, seed=21, steps=8, candidates=1)[0] is None
 
 
