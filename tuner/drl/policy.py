@@ -10,8 +10,10 @@ A policy file is ``torch.save`` of a plain dict, read back with ``torch.load(wei
 The metadata holds the :class:`~tuner.drl.config.DrlConfig`, the
 :class:`~tuner.drl.spec.EnvSpec`, the observation layout (``feature_names``, ``n_features``,
 ``window``), the action set (names and ``(gain, direction)`` table), the package versions
-(torch, numpy, gymnasium, cathlab, python), the seed and the training env, plus whatever the
-caller adds (e.g. the training metrics).
+(torch, numpy, gymnasium, cathlab, python), the seed and the training env, the teacher's record
+and the loop-delay cap on the actions (``loop_cap``, :mod:`tuner.drl.loopcap`; ``null`` without
+one, and absent from files older than it), plus whatever the caller adds (e.g. the training
+metrics).
 
 * **Atomic save**: written to a temporary file in the target's folder, flushed and fsynced,
   then ``os.replace``-d over the target (and the folder fsynced), so a crash or a failing write
@@ -19,8 +21,8 @@ caller adds (e.g. the training metrics).
 * **Validated load**: a missing path raises :class:`PolicyNotFoundError` (a
   ``FileNotFoundError`` and a :class:`PolicyError`); an unreadable, truncated or corrupt file, a
   file that is not a policy, and an incompatible one (format version, observation size or
-  feature names, action set, network shapes, non-finite weights) raise :class:`PolicyError`
-  naming the file and what differs.
+  feature names, action set, network shapes, non-finite weights, a malformed ``loop_cap``) raise
+  :class:`PolicyError` naming the file and what differs.
 
 Example:
     >>> import tempfile, numpy as np
