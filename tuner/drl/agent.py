@@ -137,7 +137,7 @@ class DqnAgent:
         #: What the teacher did (set by :func:`tuner.drl.teacher.teach`; saved with the policy).
         self.teacher: dict[str, Any] | None = None
         #: The loop-delay cap on its actions (:mod:`tuner.drl.loopcap`; set by the teacher with
-        #: ``teacher_loop_cap``, saved in its record), ``None``: no cap.
+        #: ``teacher_loop_cap``, saved as the policy file's ``loop_cap``), ``None``: no cap.
         self.loop_cap: LoopCap | None = None
 
     @classmethod

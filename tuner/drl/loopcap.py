@@ -11,10 +11,12 @@ set on each of its loop draws, so it knows, per set, on which loop delays the se
 **Fit** (:func:`fit_loop_cap`). Per grid set, from the teacher's loop draws ``(delay, the sets
 that held)``: the set's *limit* is the longest delay on which it held that is shorter than the
 shortest delay on which it diverged (``None``: it never diverged, no limit; ``-1``: it diverged
-on the shortest loop it was held on, never allowed on a loop). Delays are the draws' one-way loop
+on the shortest loop it was held on, so it is never allowed on a loop). Delays are the draws' one-way loop
 delays in s, which the ``loop_latency`` feature measures (the age of a state's measurement when
 it was sent). One light plant that diverges at 40 ms caps the set for every plant: the cap is
-conservative in the plant, and it only reaches as far as the teacher's draws went.
+conservative in the plant. It knows only what the teacher's draws showed: a set that never
+diverged on them has no limit, also past the longest taught loop and on plants without the
+draws' friction (the failure left on the 100 ms loop: README, "A loop-delay cap").
 
 **Mask** (:meth:`LoopCap.mask`). Only with the loop flag on (the PID beside the master); the
 latency is the longest ``loop_latency`` of the windows in the agent's stack, or, before any
@@ -71,8 +73,8 @@ class LoopCap:
         """Allowed actions of ``rule``'s action set at ``log_gains`` on a loop of ``latency_s``
         (the module docstring's rule; not combined with ``rule.mask``)."""
         ok = self.allowed_sets(latency_s)
-        tops = np.log(np.array([rule.bounds.clip(Gains(*GRID[i])).as_tuple() for i in np.flatnonzero(ok)],
-                               dtype=np.float64).reshape(-1, 3))
+        tops = np.log(np.array([rule.bounds.clip(Gains(*GRID[i])).as_tuple()
+                                for i in np.flatnonzero(ok)], dtype=np.float64).reshape(-1, 3))
         out = np.ones(rule.n_actions, dtype=bool)
         for a, (j, d) in enumerate(rule.table):
             if j == SET:
@@ -87,14 +89,15 @@ class LoopCap:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LoopCap:
-        """The cap :meth:`to_dict` wrote (a policy file's ``teacher.loop_cap``)."""
+        """The cap :meth:`to_dict` wrote (a policy file's ``loop_cap``)."""
         try:
             limits, unknown = data["limits_s"], data["unknown_s"]
         except (KeyError, TypeError):
             raise ValueError(f"loop_cap = {data!r}: expected limits_s and unknown_s") from None
         if not isinstance(limits, list) or len(limits) != len(GRID):
-            raise ValueError(f"loop_cap.limits_s has {len(limits) if isinstance(limits, list) else limits!r}"
-                             f" entries: expected one per grid set ({len(GRID)})")
+            got = len(limits) if isinstance(limits, list) else repr(limits)
+            raise ValueError(f"loop_cap.limits_s has {got} entries: expected one per grid set "
+                             f"({len(GRID)})")
         return cls(tuple(limits), unknown)
 
 
