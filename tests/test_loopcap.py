@@ -66,6 +66,9 @@ def test_a_fit_needs_a_loop_draw():
     ({"limits_s": [math.nan] * 48, "unknown_s": 0.1}, r"limits_s\[0\] = nan: expected a finite"),
     ({"limits_s": [None] * 48, "unknown_s": -1}, r"unknown_s = -1: expected a finite delay >= 0"),
     ({"unknown_s": 0.1}, r"expected limits_s and unknown_s"),
+    ({"limits_s": [True] + [None] * 47, "unknown_s": 0.1},
+     r"limits_s\[0\] = True: expected a finite delay or None"),
+    ({"limits_s": [None] * 48, "unknown_s": False}, r"unknown_s = False: expected a finite delay"),
 ])
 def test_a_malformed_cap_is_refused_in_one_line(data, match):
     with pytest.raises(ValueError, match=match):

@@ -49,6 +49,11 @@ from tuner.actions import GRID, SET, GainRule
 _TOL = 1e-9
 
 
+def _is_delay(v: Any) -> bool:
+    """A finite number of seconds (not a bool, which Python counts as an int)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 @dataclass(frozen=True)
 class LoopCap:
     """Per grid set (:data:`tuner.actions.GRID`, in order) the longest loop delay (s) it is
@@ -58,11 +63,10 @@ class LoopCap:
     unknown_s: float
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.unknown_s, (int, float)) and math.isfinite(self.unknown_s)
-                and self.unknown_s >= 0):
+        if not (_is_delay(self.unknown_s) and self.unknown_s >= 0):
             raise ValueError(f"LoopCap.unknown_s = {self.unknown_s!r}: expected a finite delay >= 0 s")
         for i, v in enumerate(self.limits_s):
-            if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v)):
+            if v is not None and not _is_delay(v):
                 raise ValueError(f"LoopCap.limits_s[{i}] = {v!r}: expected a finite delay or None")
 
     def allowed_sets(self, latency_s: float) -> np.ndarray:
