@@ -43,7 +43,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   ``drl-loop-stratified-only``: the loop-flag teacher on 16 loop draws and 7 slave-side ones
   (preset ``adaptive-loop-stratified``), stopped after its teacher; ``drl-loop-cap-only``: that
   one with the teacher's loop-delay cap on its actions (preset ``adaptive-loop-cap``,
-  :mod:`tuner.drl.loopcap`), stopped after its teacher; ``drl-paper``: the paper's
+  :mod:`tuner.drl.loopcap`), stopped after its teacher; ``drl-loop-cap-150-only``: the same
+  preset trained with ``[train]`` loops of up to 150 ms instead of 100 (``--set
+  train.loop_delay_s=[0.0,0.15]``), stopped after its teacher; ``drl-paper``: the paper's
   agent),
   evaluated as deployed (the live tuner in the tuner node).
 
@@ -111,6 +113,10 @@ SUITES: dict[str, Suite] = {
     #: the same on 20 more evaluation seeds, disjoint from both: ``loops`` was looked at run by
     #: run to design the loop-delay cap (``adaptive-loop-cap``), so it judges the cap here
     "loops-fresh": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_024, 10_044))),
+    #: and on 20 more, disjoint from all three: ``loops-fresh``' counts for the cap (two
+    #: 100 ms runs past 2 mm) led to training it on longer loops (``drl-loop-cap-150-only``),
+    #: which is judged here
+    "loops-fresh2": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_044, 10_064))),
 }
 
 
@@ -351,6 +357,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-gentlest-only": "adaptive-gentlest-only",
                    "drl-loop-stratified-only": "adaptive-loop-stratified-only",
                    "drl-loop-cap-only": "adaptive-loop-cap-only",
+                   "drl-loop-cap-150-only": "adaptive-loop-cap-150-only",
                    "drl-paper": "paper"}
 
 

@@ -232,3 +232,25 @@ def test_a_teacher_with_no_loop_draw_says_it_cannot_fit_the_cap():
     with pytest.raises(ValueError, match=r"teacher_loop_cap: none of the teacher's 1 draws is a "
                        r"loop draw"):
         teach(DqnAgent(cfg, EnvSpec.from_env(env), seed=4), env, seed=4)
+
+
+def test_a_train_override_of_the_loop_range_sets_the_cap_s_evidence():
+    """drl-loop-cap-150-only is trained by the README's command with ``--set
+    train.loop_delay_s=[0.0,0.15]``: that override must reach the teacher's loop draws, and
+    so the cap's longest taught loop (its ``unknown_s``), or the policy would be the 100 ms
+    one under another name."""
+    from cathlab.scenario import load_scenario, resolve_scenario
+    from cathlab.training import from_scenario
+    from tuner.drl.config import PRESETS
+
+    scenario = load_scenario(resolve_scenario("adaptive"),
+                             overrides=["train.loop_delay_s=[0.12,0.15]"])
+    cfg, kw = from_scenario(scenario, PRESETS["adaptive"])
+    cfg = replace(cfg, **{**TINY, "teacher_draws": 2, "teacher_loop_draws": 2,
+                          "features": "adaptive-loop", "teacher_loop_cap": True})
+    env = make_env(cfg, kw)
+    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
+    rows = teach(agent, env, seed=4)["draws"]
+    delays = [r["loop_delay_s"] for r in rows]
+    assert len(delays) == 2 and all(0.12 <= d <= 0.15 for d in delays), delays
+    assert agent.loop_cap.unknown_s == max(delays)
