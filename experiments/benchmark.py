@@ -45,7 +45,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   one with the teacher's loop-delay cap on its actions (preset ``adaptive-loop-cap``,
   :mod:`tuner.drl.loopcap`), stopped after its teacher; ``drl-loop-cap-150-only``: the same
   preset trained with ``[train]`` loops of up to 150 ms instead of 100 (``--set
-  train.loop_delay_s=[0.0,0.15]``), stopped after its teacher; ``drl-paper``: the paper's
+  train.loop_delay_s=[0.0,0.15]``), stopped after its teacher; ``drl-loop-cap-twin-only``: the
+  cap checked on each limit's frictionless twin (preset ``adaptive-loop-cap-twin``), stopped
+  after its teacher; ``drl-paper``: the paper's
   agent),
   evaluated as deployed (the live tuner in the tuner node).
 
@@ -117,6 +119,9 @@ SUITES: dict[str, Suite] = {
     #: 100 ms runs past 2 mm) led to training it on longer loops (``drl-loop-cap-150-only``),
     #: which is judged here
     "loops-fresh2": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_044, 10_064))),
+    #: and on 20 more, disjoint from all four: ``loops-fresh2``' counts led to the twin check
+    #: of the cap (``drl-loop-cap-twin-only``), which is judged here
+    "loops-fresh3": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_064, 10_084))),
 }
 
 
@@ -358,6 +363,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-loop-stratified-only": "adaptive-loop-stratified-only",
                    "drl-loop-cap-only": "adaptive-loop-cap-only",
                    "drl-loop-cap-150-only": "adaptive-loop-cap-150-only",
+                   "drl-loop-cap-twin-only": "adaptive-loop-cap-twin-only",
                    "drl-paper": "paper"}
 
 

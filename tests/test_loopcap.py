@@ -254,3 +254,44 @@ def test_a_train_override_of_the_loop_range_sets_the_cap_s_evidence():
     delays = [r["loop_delay_s"] for r in rows]
     assert len(delays) == 2 and all(0.12 <= d <= 0.15 for d in delays), delays
     assert agent.loop_cap.unknown_s == max(delays)
+
+
+def test_the_twin_check_drops_a_limit_its_frictionless_twin_does_not_hold():
+    """``teacher_loop_cap_twin``: each set's limit is checked on the twin of the loop draw it
+    rests on (unless the set was held there as a twin candidate); a set that diverges there
+    counts as diverged on that loop, so its limit falls below that loop's delay."""
+    from tuner.drl.teacher import probe, twin
+
+    base = {**TINY, "teacher_draws": 3, "teacher_loop_draws": 3, "features": "adaptive-loop",
+            "teacher_loop_cap": True, "teacher_twin_steps": 6, "teacher_twin_candidates": 1}
+    cfg, kw = _adaptive(**base, teacher_loop_cap_twin=True)
+    env = make_env(cfg, kw)
+    agent = DqnAgent(cfg, EnvSpec.from_env(env), seed=4)
+    info = teach(agent, env, seed=4)
+    rows = info["draws"]
+    plain = DqnAgent(replace(cfg, teacher_loop_cap_twin=False), EnvSpec.from_env(env), seed=4)
+    before = teach(plain, env, seed=4)
+    assert [r["held"] for r in before["draws"]] == [r["held"] for r in rows]
+    old = plain.loop_cap
+    probed = [(r, i) for r in rows for i in r.get("cap_twin_probed", [])]
+    assert probed, "the check must probe some set"
+    steps = 0
+    for r, i in probed:  # each probe is the set on the twin of the draw its old limit rests on
+        at = old.unknown_s if old.limits_s[i] is None else old.limits_s[i]
+        assert r["loop_delay_s"] == at and i in r["held"]
+        env.reset(seed=r["seed"])
+        ok, _, n = probe(env, twin(env.last_draw), SET_ACTION[GRID[i]], seed=r["seed"], steps=6)
+        steps += n
+        assert ok == (i not in r.get("cap_twin_failed", [])), (r["loop_delay_s"], GRID[i])
+    assert info["env_steps"] == before["env_steps"] + steps
+    assert len({i for _, i in probed}) == len(probed)  # at most one probe per set
+    failed = [(r["loop_delay_s"], i) for r in rows for i in r.get("cap_twin_failed", [])]
+    assert failed, "these draws need a set whose limit's twin diverges"
+    for d, i in failed:
+        new = agent.loop_cap.limits_s[i]
+        assert new is not None and new < d, (GRID[i], d, new)
+    assert agent.loop_cap == fit_loop_cap(
+        [(r["loop_delay_s"], set(r["held"]) - set(r.get("cap_twin_failed", []))) for r in rows])
+    with pytest.raises(ValueError, match=r"teacher_loop_cap_twin = True with teacher_loop_cap = "
+                       r"False and teacher_twin_steps = 6"):
+        DrlConfig(**{**base, "teacher_loop_cap": False, "teacher_loop_cap_twin": True})

@@ -503,7 +503,8 @@ def test_teacher_settings_are_validated(kw, match):
                                     "adaptive-shield-free-32", "adaptive-shield-free-dagger",
                                     "adaptive-loop-flag", "adaptive-tracking-dagger",
                                     "adaptive-loop-flag-23", "adaptive-gentlest",
-                                    "adaptive-loop-stratified", "adaptive-loop-cap"])
+                                    "adaptive-loop-stratified", "adaptive-loop-cap",
+                                    "adaptive-loop-cap-twin"])
 def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
     c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS[preset])
     # per draw, at most: the plain demonstration, the perturbed starts, DAgger's roll-ins (each
@@ -516,6 +517,9 @@ def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
     teacher_max = c.teacher_draws * (len(grid_set_actions(c.actions)) * (c.teacher_probe_steps + quiet)
                                      + twin_probes + episodes * c.steps
                                      + c.teacher_dagger_rounds * sum(turns))
+    # the cap's twin check: at most one probe per grid set, once (not per draw)
+    teacher_max += c.teacher_loop_cap_twin * len(grid_set_actions(c.actions)) * (
+        c.teacher_twin_steps + quiet)
     assert c.env_steps + teacher_max <= 20_000 and teacher_max == max_env_steps(c)
 
 

@@ -313,8 +313,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "draws (adaptive-loop-flag-23), that one with each draw's "
                          "gentlest surviving set among its label's candidates "
                          "(adaptive-gentlest), or on 16 loop draws and 7 slave-side ones "
-                         "(adaptive-loop-stratified), and that one with the teacher's "
-                         "loop-delay cap on its actions (adaptive-loop-cap)")
+                         "(adaptive-loop-stratified), that one with the teacher's "
+                         "loop-delay cap on its actions (adaptive-loop-cap), and that cap "
+                         "checked on each limit's frictionless twin, on 22 draws "
+                         "(adaptive-loop-cap-twin)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

@@ -127,6 +127,12 @@ class DrlConfig:
             longer than the one measured is masked, on the loop topology only), used from the
             DAgger roll-ins on, saved with the policy and applied when it is deployed. Needs the
             ``"adaptive-loop"`` features (the loop flag and latency). No env step of its own.
+        teacher_loop_cap_twin: the cap also checks each set's limit on the frictionless twin
+            (:func:`tuner.drl.teacher.cap_on_twins`): the set is held for ``teacher_twin_steps``
+            windows on the twin of the loop draw its limit comes from (the longest it held on),
+            unless it was held there as a twin candidate; a set that diverges there counts as
+            diverged on that loop, and its limit drops to the next loop it held on. At most one
+            probe per grid set. Needs ``teacher_loop_cap`` and ``teacher_twin_steps`` > 0.
         teacher_shield_free: labels must hold without the stability shield: each teacher probe
             starts with one zero-setpoint turn, and one on which the shield trips counts as
             diverged (:func:`tuner.drl.teacher.probe`; off: a probe scores whatever gains the
@@ -187,6 +193,7 @@ class DrlConfig:
     teacher_twin_gentlest: bool = False
     teacher_loop_draws: int = 0
     teacher_loop_cap: bool = False
+    teacher_loop_cap_twin: bool = False
     teacher_shield_free: bool = False
     teacher_random_roll_ins: int = 0
 
@@ -236,7 +243,7 @@ class DrlConfig:
             raise ValueError(f"DrlConfig.loss = {self.loss!r}: expected one of {', '.join(LOSSES)}")
         _num("max_grad_norm", self.max_grad_norm, "a norm >= 0 (0 disables)", self.max_grad_norm >= 0)
         for name in ("double_dqn", "dueling", "shield", "teacher_shield_free",
-                     "teacher_twin_gentlest", "teacher_loop_cap"):
+                     "teacher_twin_gentlest", "teacher_loop_cap", "teacher_loop_cap_twin"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected a bool")
         _int("torch_threads", self.torch_threads, 1, 256)
@@ -264,6 +271,11 @@ class DrlConfig:
                              f"{self.teacher_draws!r} and features = {self.features!r}: the cap is "
                              "fitted by the teacher and reads the loop flag; expected "
                              "teacher_draws >= 1 and features='adaptive-loop'")
+        if self.teacher_loop_cap_twin and not (self.teacher_loop_cap and self.teacher_twin_steps):
+            raise ValueError(f"DrlConfig.teacher_loop_cap_twin = True with teacher_loop_cap = "
+                             f"{self.teacher_loop_cap!r} and teacher_twin_steps = "
+                             f"{self.teacher_twin_steps!r}: it checks the cap on the twin; "
+                             "expected teacher_loop_cap=True and teacher_twin_steps >= 1")
         if self.teacher_draws and self.actions != "grid":
             raise ValueError(f"DrlConfig.teacher_draws = {self.teacher_draws!r} with actions = "
                              f"{self.actions!r}: the teacher demonstrates grid sets; expected "
@@ -496,3 +508,17 @@ PRESETS["adaptive-loop-stratified"] = replace(PRESETS["adaptive-loop-flag-23"],
 #:   judged on the ``loops-fresh`` suite's), before any result of its own. The cap has no
 #:   setting to tune.
 PRESETS["adaptive-loop-cap"] = replace(PRESETS["adaptive-loop-stratified"], teacher_loop_cap=True)
+#: * ``adaptive-loop-cap-twin``: ``adaptive-loop-cap`` whose cap also checks each set's limit on
+#:   the frictionless twin of the loop it rests on (``teacher_loop_cap_twin``, at most one
+#:   20-window probe per grid set: at most 48 x 21 = 1 008 env steps), taught on 22 draws
+#:   instead of 23 (16 loop draws and 6 slave-side ones, the first 22 of the same stream) so
+#:   that at most 19 708 teacher env steps and 292 of its own add to at most 20 000. Why: the
+#:   cap's limits rest on the draws' plants, every one with dry friction, and the evaluation's
+#:   loops are frictionless. drl-loop-cap-only's 100 ms failure (full suite) is a set none of its
+#:   taught loops saw diverge, and drl-loop-cap-150-only (the same preset taught on loops up to
+#:   150 ms) is left at 100 ms with 1-4 sets, each held on every taught loop, and leaves 2 mm
+#:   in 33 of 100 ``loops-fresh2`` runs (2 seeds). Six slave-side draws: ``adaptive-loop-flag``
+#:   was stable on every fresh slave-side draw with 6-10. Designed after those held-out
+#:   results, before any of its own; judged on the ``loops-fresh3`` suite's evaluation seeds.
+PRESETS["adaptive-loop-cap-twin"] = replace(PRESETS["adaptive-loop-cap"], teacher_draws=22,
+                                            teacher_loop_cap_twin=True, env_steps=292)

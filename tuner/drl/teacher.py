@@ -393,8 +393,57 @@ def max_env_steps(config: Any) -> int:
     if config.teacher_twin_steps:
         probes += min(config.teacher_twin_candidates, sets) * min(config.teacher_twin_steps + quiet,
                                                                   config.steps)
-    return config.teacher_draws * (probes + episodes * config.steps
-                                   + config.teacher_dagger_rounds * sum(dagger_turns(config)))
+    twin_check = 0  # teacher_loop_cap_twin: at most one twin probe per grid set, once
+    if getattr(config, "teacher_loop_cap_twin", False):
+        twin_check = sets * min(config.teacher_twin_steps + quiet, config.steps)
+    return twin_check + config.teacher_draws * (
+        probes + episodes * config.steps + config.teacher_dagger_rounds * sum(dagger_turns(config)))
+
+
+def cap_evidence(draws: list[tuple[int, Any, dict[str, Any], set[int]]],
+                 ) -> list[tuple[float, set[int]]]:
+    """The loop cap's data from :func:`cap_on_twins`' rows: per loop draw its delay and the
+    sets that held, less those that diverged on its twin in the cap's check."""
+    return [(r["loop_delay_s"], set(r["held"]) - set(r.get("cap_twin_failed", ())))
+            for _, _, r, _ in draws]
+
+
+def cap_on_twins(env: Any, draws: list[tuple[int, Any, dict[str, Any], set[int]]],
+                 actions: list[int], *, steps: int, shield_free: bool) -> int:
+    """Check each grid set's loop-cap limit on the frictionless twin (``teacher_loop_cap_twin``);
+    returns the env steps taken.
+
+    ``draws``: per loop draw ``(seed, draw, its teacher row, the sets already held on its twin
+    as twin candidates)``; the row's ``held`` are the sets that held on the draw. For each set,
+    the draw its limit comes from (:func:`tuner.drl.loopcap.fit_loop_cap`: the longest loop it
+    held on short of its first divergence; the longest loop of all when it never diverged) is
+    the one its limit rests on. Unless the set was held there on the twin already, it is held
+    for ``steps`` windows on that draw's twin (:func:`probe`); when it diverges, it is added to
+    the row's ``cap_twin_failed``, and the set counts as diverged on that loop (its limit drops
+    to the next loop it held on, unchecked). Every probe is listed in the row's
+    ``cap_twin_probed``. Why: the draws' dry friction damps a loop, and the frictionless
+    evaluation plant has none: drl-loop-cap-150-only's sets allowed at 100 ms held on every
+    taught loop, with friction, and left 2 mm in 33 of 100 runs on the nominal plant
+    (README, "Longer taught loops").
+    """
+    if not draws:
+        return 0
+    cap = fit_loop_cap(cap_evidence(draws), sets=len(actions))
+    used = 0
+    for i, limit in enumerate(cap.limits_s):
+        if limit is not None and limit < 0:
+            continue  # never allowed on a loop: nothing to check
+        at = cap.unknown_s if limit is None else limit
+        s, draw, row, on_twin = next(x for x in draws
+                                     if x[2]["loop_delay_s"] == at and i in x[2]["held"])
+        if i in on_twin:
+            continue
+        ok, _, n = probe(env, twin(draw), actions[i], seed=s, steps=steps, shield_free=shield_free)
+        used += n
+        row.setdefault("cap_twin_probed", []).append(i)
+        if not ok:
+            row.setdefault("cap_twin_failed", []).append(i)
+    return used
 
 
 def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict[str, Any]:
@@ -414,6 +463,7 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
     table = ACTION_SETS[cfg.actions]
     rows, taught, env_steps = [], [], 0
     loops: list[tuple[float, set[int]]] = []  # teacher_loop_cap: (loop delay, the sets held)
+    on_twins: list[tuple[int, Any, dict[str, Any], set[int]]] = []  # teacher_loop_cap_twin
     for s in teacher_draw_seeds(env, agent.seed, cfg):
         env.reset(seed=s)  # draws the episode's plant and link; no step is taken
         draw = env.last_draw
@@ -439,6 +489,9 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
             held = sorted({table[x][1] for _, x in ranked} - {table[x][1] for x in failed})
             loops.append((draw.loop_delay_s, set(held)))
             row.update(loop_delay_s=draw.loop_delay_s, held=held)
+            if cfg.teacher_loop_cap_twin:  # pool and failed: the twin candidates' results
+                on_twins.append((s, draw, row, {table[x][1] for _, x in pool}
+                                 - {table[x][1] for x in failed}))
         env_steps += used
         n = 0  # no survivor: no demonstration on this draw
         if a is not None:
@@ -463,6 +516,13 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
             raise ValueError("DrlConfig.teacher_loop_cap: none of the teacher's "
                              f"{cfg.teacher_draws} draws is a loop draw; the [train] table's "
                              "topologies must include \"master\"")
+        if cfg.teacher_loop_cap_twin:
+            n = cap_on_twins(env, on_twins, actions, steps=cfg.teacher_twin_steps,
+                             shield_free=cfg.teacher_shield_free)
+            env_steps += n
+            if progress is not None:
+                progress.update(n)
+            loops = cap_evidence(on_twins)
         agent.loop_cap = fit_loop_cap(loops, sets=len(actions))
     losses = agent.pretrain(cfg.pretrain_steps) if len(agent.demos) else []
     dagger = []
