@@ -47,7 +47,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   preset trained with ``[train]`` loops of up to 150 ms instead of 100 (``--set
   train.loop_delay_s=[0.0,0.15]``), stopped after its teacher; ``drl-loop-cap-twin-only``: the
   cap checked on each limit's frictionless twin (preset ``adaptive-loop-cap-twin``), stopped
-  after its teacher; ``drl-paper``: the paper's
+  after its teacher; ``drl-loop-cap-in-force-only``: that one whose cap also holds the gains in
+  force under it (preset ``adaptive-loop-cap-in-force``), stopped after its teacher;
+  ``drl-paper``: the paper's
   agent),
   evaluated as deployed (the live tuner in the tuner node).
 
@@ -119,8 +121,9 @@ SUITES: dict[str, Suite] = {
     #: 100 ms runs past 2 mm) led to training it on longer loops (``drl-loop-cap-150-only``),
     #: which is judged here
     "loops-fresh2": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_044, 10_064))),
-    #: and on 20 more, disjoint from all four: ``loops-fresh2``' counts led to the twin check
-    #: of the cap (``drl-loop-cap-twin-only``), which is judged here
+    #: and on 20 more, disjoint from all four: ``loops-fresh2``' counts and two of its runs
+    #: led to the twin check of the cap and to holding the gains in force under it
+    #: (``drl-loop-cap-twin-only``, ``drl-loop-cap-in-force-only``), which are judged here
     "loops-fresh3": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_064, 10_084))),
 }
 
@@ -364,6 +367,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-loop-cap-only": "adaptive-loop-cap-only",
                    "drl-loop-cap-150-only": "adaptive-loop-cap-150-only",
                    "drl-loop-cap-twin-only": "adaptive-loop-cap-twin-only",
+                   "drl-loop-cap-in-force-only": "adaptive-loop-cap-in-force-only",
                    "drl-paper": "paper"}
 
 

@@ -92,6 +92,32 @@ def test_the_mask_allows_the_sets_under_the_limit_and_raises_only_under_an_allow
                                                           False, True]
 
 
+def test_in_force_gains_above_the_cap_must_jump_to_an_allowed_set():
+    """``LoopCap.in_force``: from the start's (1.2, 1.0, 0.01), with only (0.2, 0.05, 3) allowed,
+    neither keep nor any fine step stays (they all leave ki above 0.05); under that set every
+    action that stays under it is allowed; with no set allowed, keep and the steps down are."""
+    cap = replace(_cap({(0.2, 0.05, 3.0)}, limit_s=0.1), in_force=True)
+    start = RULE.start(Gains(1.2, 1.0, 0.01))
+    m = cap.mask(RULE, start, 0.1)
+    assert not m[:7].any() and {GRID[d] for a, (j, d) in enumerate(TABLE)
+                                if j == SET and m[a]} == {(0.2, 0.05, 3.0)}
+    old = replace(cap, in_force=False).mask(RULE, start, 0.1)  # without it: keep, steps down
+    assert old[:7].tolist() == [True, False, True, False, True, False, True]
+    under = cap.mask(RULE, RULE.start(Gains(0.1, 0.02, 1.0)), 0.1)
+    names = dict(zip(("keep", "kp+", "kp-", "ki+", "ki-", "kd+", "kd-"), under[:7], strict=True))
+    assert names == {"keep": True, "kp+": True, "kp-": True, "ki+": True, "ki-": True,
+                     "kd+": True, "kd-": True}  # 0.125, 0.025, 1.25: still under (0.2, 0.05, 3)
+    step_under = cap.mask(RULE, RULE.start(Gains(0.25, 0.05, 3.0)), 0.1)  # kp- lands under it
+    assert step_under[:7].tolist() == [False, False, True, False, False, False, False]
+    none = cap.mask(RULE, start, 0.2)  # past every limit: the rule without in_force
+    assert not none[7:].any() and none[:7].tolist() == [True, False, True, False, True, False,
+                                                        True]
+    assert LoopCap.from_dict(cap.to_dict()) == cap and cap.to_dict()["in_force"] is True
+    assert "in_force" not in replace(cap, in_force=False).to_dict()  # older files: unchanged
+    with pytest.raises(ValueError, match=r"LoopCap.in_force = 1: expected a bool"):
+        LoopCap.from_dict({**cap.to_dict(), "in_force": 1})
+
+
 def test_policy_state_caps_on_the_loop_latency_in_view_and_only_on_the_loop():
     cap = _cap({(0.2, 0.05, 0.2)}, limit_s=0.05)
     kp10 = SET_ACTION[(10.0, 0.3, 10.0)]
@@ -295,3 +321,10 @@ def test_the_twin_check_drops_a_limit_its_frictionless_twin_does_not_hold():
     with pytest.raises(ValueError, match=r"teacher_loop_cap_twin = True with teacher_loop_cap = "
                        r"False and teacher_twin_steps = 6"):
         DrlConfig(**{**base, "teacher_loop_cap": False, "teacher_loop_cap_twin": True})
+    # in force: the same fit, with the rule on
+    forced = DqnAgent(replace(cfg, teacher_loop_cap_in_force=True), EnvSpec.from_env(env), seed=4)
+    teach(forced, env, seed=4)
+    assert forced.loop_cap == replace(agent.loop_cap, in_force=True)
+    with pytest.raises(ValueError, match=r"teacher_loop_cap_in_force = True with teacher_loop_cap "
+                       r"= False"):
+        DrlConfig(teacher_loop_cap_in_force=True)

@@ -504,7 +504,7 @@ def test_teacher_settings_are_validated(kw, match):
                                     "adaptive-loop-flag", "adaptive-tracking-dagger",
                                     "adaptive-loop-flag-23", "adaptive-gentlest",
                                     "adaptive-loop-stratified", "adaptive-loop-cap",
-                                    "adaptive-loop-cap-twin"])
+                                    "adaptive-loop-cap-twin", "adaptive-loop-cap-in-force"])
 def test_the_teacher_preset_budgets_add_to_at_most_20000_env_steps(preset):
     c, _ = from_scenario(load_scenario(resolve_scenario("adaptive")), PRESETS[preset])
     # per draw, at most: the plain demonstration, the perturbed starts, DAgger's roll-ins (each

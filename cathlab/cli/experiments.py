@@ -194,7 +194,8 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "adaptive-loop-stratified-only-s<k>.pt (drl-loop-stratified-only), "
                    "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-only), "
                    "adaptive-loop-cap-150-only-s<k>.pt (drl-loop-cap-150-only), "
-                   "adaptive-loop-cap-twin-only-s<k>.pt (drl-loop-cap-twin-only) and "
+                   "adaptive-loop-cap-twin-only-s<k>.pt (drl-loop-cap-twin-only), "
+                   "adaptive-loop-cap-in-force-only-s<k>.pt (drl-loop-cap-in-force-only) and "
                    "paper-s<k>.pt (drl-paper) (when "
                    "omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
@@ -203,7 +204,8 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "drl-shield-free-only,drl-perturbed-only,drl-shield-free-32-only,"
                    "drl-shield-free-dagger-only,drl-loop-flag-only,drl-tracking-dagger-only,"
                    "drl-loop-flag-23-only,drl-gentlest-only,drl-loop-stratified-only,drl-loop-cap-only,"
-                   "drl-loop-cap-150-only,drl-loop-cap-twin-only,drl-paper "
+                   "drl-loop-cap-150-only,drl-loop-cap-twin-only,"
+                   "drl-loop-cap-in-force-only,drl-paper "
                    "(default: all)")
     p.add_argument("--conditions", type=_csv, metavar="C[,C]",
                    help="a subset of the suite's conditions (default: the whole suite)")

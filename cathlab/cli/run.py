@@ -316,7 +316,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                          "(adaptive-loop-stratified), that one with the teacher's "
                          "loop-delay cap on its actions (adaptive-loop-cap), and that cap "
                          "checked on each limit's frictionless twin, on 22 draws "
-                         "(adaptive-loop-cap-twin)")
+                         "(adaptive-loop-cap-twin), and that one holding the gains in force "
+                         "under the cap (adaptive-loop-cap-in-force)")
     tr.add_argument("--init", type=Path, metavar="POLICY",
                     help="fine-tune this trained policy instead of starting from scratch "
                          "(episodic policy transfer)")

@@ -133,6 +133,9 @@ class DrlConfig:
             unless it was held there as a twin candidate; a set that diverges there counts as
             diverged on that loop, and its limit drops to the next loop it held on. At most one
             probe per grid set. Needs ``teacher_loop_cap`` and ``teacher_twin_steps`` > 0.
+        teacher_loop_cap_in_force: the cap also masks ``keep`` and the fine steps that would
+            leave gains above every allowed set (:attr:`tuner.drl.loopcap.LoopCap.in_force`):
+            gains over the cap must jump to an allowed set. Needs ``teacher_loop_cap``.
         teacher_shield_free: labels must hold without the stability shield: each teacher probe
             starts with one zero-setpoint turn, and one on which the shield trips counts as
             diverged (:func:`tuner.drl.teacher.probe`; off: a probe scores whatever gains the
@@ -194,6 +197,7 @@ class DrlConfig:
     teacher_loop_draws: int = 0
     teacher_loop_cap: bool = False
     teacher_loop_cap_twin: bool = False
+    teacher_loop_cap_in_force: bool = False
     teacher_shield_free: bool = False
     teacher_random_roll_ins: int = 0
 
@@ -243,7 +247,8 @@ class DrlConfig:
             raise ValueError(f"DrlConfig.loss = {self.loss!r}: expected one of {', '.join(LOSSES)}")
         _num("max_grad_norm", self.max_grad_norm, "a norm >= 0 (0 disables)", self.max_grad_norm >= 0)
         for name in ("double_dqn", "dueling", "shield", "teacher_shield_free",
-                     "teacher_twin_gentlest", "teacher_loop_cap", "teacher_loop_cap_twin"):
+                     "teacher_twin_gentlest", "teacher_loop_cap", "teacher_loop_cap_twin",
+                     "teacher_loop_cap_in_force"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DrlConfig.{name} = {getattr(self, name)!r}: expected a bool")
         _int("torch_threads", self.torch_threads, 1, 256)
@@ -276,6 +281,9 @@ class DrlConfig:
                              f"{self.teacher_loop_cap!r} and teacher_twin_steps = "
                              f"{self.teacher_twin_steps!r}: it checks the cap on the twin; "
                              "expected teacher_loop_cap=True and teacher_twin_steps >= 1")
+        if self.teacher_loop_cap_in_force and not self.teacher_loop_cap:
+            raise ValueError("DrlConfig.teacher_loop_cap_in_force = True with teacher_loop_cap = "
+                             "False: it is a rule of the cap; expected teacher_loop_cap=True")
         if self.teacher_draws and self.actions != "grid":
             raise ValueError(f"DrlConfig.teacher_draws = {self.teacher_draws!r} with actions = "
                              f"{self.actions!r}: the teacher demonstrates grid sets; expected "
@@ -522,3 +530,15 @@ PRESETS["adaptive-loop-cap"] = replace(PRESETS["adaptive-loop-stratified"], teac
 #:   results, before any of its own; judged on the ``loops-fresh3`` suite's evaluation seeds.
 PRESETS["adaptive-loop-cap-twin"] = replace(PRESETS["adaptive-loop-cap"], teacher_draws=22,
                                             teacher_loop_cap_twin=True, env_steps=292)
+#: * ``adaptive-loop-cap-in-force``: ``adaptive-loop-cap-twin`` whose cap also holds the gains in
+#:   force under it (``teacher_loop_cap_in_force``: ``keep`` and the fine steps that would leave
+#:   gains above every allowed set are masked, so such gains jump to an allowed set); the same
+#:   budgets. Why: drl-loop-cap-150-only seed 2 on a 100 ms ``loops-fresh2`` loop (evaluation
+#:   seed 10,044) walks kp down from the start's (1.2, 1.0, 0.01) for ten turns, keeping ki at
+#:   1.0, which its one allowed set does not reach, and the error reaches 20 mm when the
+#:   setpoints start; drl-loop-cap-only seed 2 walks the same way (seed 10,045) before it sets
+#:   (0.2, 0.3, 3), which diverges (the twin check's case). Designed from those two traces,
+#:   while ``adaptive-loop-cap-twin`` trained and before any result of either; judged on the
+#:   ``loops-fresh3`` suite's evaluation seeds.
+PRESETS["adaptive-loop-cap-in-force"] = replace(PRESETS["adaptive-loop-cap-twin"],
+                                                teacher_loop_cap_in_force=True)

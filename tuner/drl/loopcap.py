@@ -25,6 +25,15 @@ pick cannot see the delay). A ``set`` action is allowed when its set's limit is 
 latency. A fine step that raises a gain is allowed when the raised gains are, gain by gain, at
 most those of some allowed set; a step down and ``keep`` always are (so a mask is never empty).
 
+**In force, optional** (:attr:`LoopCap.in_force`). While some set is allowed, ``keep`` and every
+fine step, down too, must leave gains that are, gain by gain, at most some allowed set's: gains
+above the cap must jump to an allowed set (or step under one) rather than stay. With no set
+allowed, the rule above. Why: without it the policy can keep, or walk down one gain at a time,
+gains the cap would not let it set. drl-loop-cap-150-only seed 2 on a 100 ms loop
+(``loops-fresh2``, evaluation seed 10,044) steps kp down from the start's (1.2, 1.0, 0.01) for
+ten turns with ki left at 1.0, which its one allowed set, (0.2, 0.05, 3), does not reach; the
+setpoints start with (0.13, 0.8, 0.01) in force and the error reaches 20 mm.
+
 Example:
     >>> cap = fit_loop_cap([(0.02, {0, 1}), (0.06, {0}), (0.09, set())], sets=3)
     >>> cap.limits_s, cap.unknown_s
@@ -61,6 +70,8 @@ class LoopCap:
 
     limits_s: tuple[float | None, ...]
     unknown_s: float
+    #: the gains left in force must be under the cap too (module docstring, "In force")
+    in_force: bool = False
 
     def __post_init__(self) -> None:
         if not (_is_delay(self.unknown_s) and self.unknown_s >= 0):
@@ -68,6 +79,8 @@ class LoopCap:
         for i, v in enumerate(self.limits_s):
             if v is not None and not _is_delay(v):
                 raise ValueError(f"LoopCap.limits_s[{i}] = {v!r}: expected a finite delay or None")
+        if not isinstance(self.in_force, bool):
+            raise ValueError(f"LoopCap.in_force = {self.in_force!r}: expected a bool")
 
     def allowed_sets(self, latency_s: float) -> np.ndarray:
         """Which grid sets are allowed on a loop of ``latency_s`` (bool, one per set)."""
@@ -83,13 +96,16 @@ class LoopCap:
         for a, (j, d) in enumerate(rule.table):
             if j == SET:
                 out[a] = bool(ok[d])
-            elif d > 0:
-                raised = rule.apply(log_gains, a)
-                out[a] = bool(tops.size) and bool(np.any(np.all(raised <= tops + _TOL, axis=1)))
+            elif d > 0 or (self.in_force and tops.size):
+                left = rule.apply(log_gains, a)
+                out[a] = bool(tops.size) and bool(np.any(np.all(left <= tops + _TOL, axis=1)))
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return {"limits_s": list(self.limits_s), "unknown_s": self.unknown_s}
+        out: dict[str, Any] = {"limits_s": list(self.limits_s), "unknown_s": self.unknown_s}
+        if self.in_force:  # written only when on: a cap without it is saved as before
+            out["in_force"] = True
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LoopCap:
@@ -102,7 +118,7 @@ class LoopCap:
             got = len(limits) if isinstance(limits, list) else repr(limits)
             raise ValueError(f"loop_cap.limits_s has {got} entries: expected one per grid set "
                              f"({len(GRID)})")
-        return cls(tuple(limits), unknown)
+        return cls(tuple(limits), unknown, data.get("in_force", False))
 
 
 def fit_loop_cap(draws: Iterable[tuple[float, set[int]]], *, sets: int = len(GRID)) -> LoopCap:

@@ -89,6 +89,15 @@ training, as in Deep Q-learning from Demonstrations (Hester et al., AAAI 2018):
    kp 3 or 10 held on the 49 ms loop, nor on the 89 ms one: the teacher had seen those sets
    diverge, and the policy's net does not carry what its labels say to the loops between.
 
+   **Checked on the twin, optional** (``teacher_loop_cap_twin``, :func:`cap_on_twins`). Each
+   set's limit rests on one loop draw (the longest it held on short of its first divergence);
+   the set is held there on the draw's frictionless twin too, unless it was a twin candidate
+   there, and a divergence counts as one on that loop. At most one probe per grid set. Why:
+   the draws' dry friction damps the loop and the evaluation plants have none; the sets
+   drl-loop-cap-150-only is left with at 100 ms held on every taught loop and leave 2 mm on
+   the frictionless one. **In force, optional** (``teacher_loop_cap_in_force``): the cap also
+   holds the gains left in force under it (:attr:`tuner.drl.loopcap.LoopCap.in_force`).
+
 Every env step the teacher takes (probes and demonstrations) is counted in
 ``agent.teacher["env_steps"]``, apart from the agent's own ``agent.steps``: a sample-efficiency
 claim must add both.
@@ -524,6 +533,8 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
                 progress.update(n)
             loops = cap_evidence(on_twins)
         agent.loop_cap = fit_loop_cap(loops, sets=len(actions))
+        if cfg.teacher_loop_cap_in_force:
+            agent.loop_cap = replace(agent.loop_cap, in_force=True)
     losses = agent.pretrain(cfg.pretrain_steps) if len(agent.demos) else []
     dagger = []
     for _ in range(cfg.teacher_dagger_rounds if taught else 0):  # DAgger (module docstring, 4.)
