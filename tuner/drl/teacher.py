@@ -403,7 +403,7 @@ def max_env_steps(config: Any) -> int:
         probes += min(config.teacher_twin_candidates, sets) * min(config.teacher_twin_steps + quiet,
                                                                   config.steps)
     twin_check = 0  # teacher_loop_cap_twin: at most one twin probe per grid set, once
-    if getattr(config, "teacher_loop_cap_twin", False):
+    if config.teacher_loop_cap_twin:
         twin_check = sets * min(config.teacher_twin_steps + quiet, config.steps)
     return twin_check + config.teacher_draws * (
         probes + episodes * config.steps + config.teacher_dagger_rounds * sum(dagger_turns(config)))
@@ -411,8 +411,9 @@ def max_env_steps(config: Any) -> int:
 
 def cap_evidence(draws: list[tuple[int, Any, dict[str, Any], set[int]]],
                  ) -> list[tuple[float, set[int]]]:
-    """The loop cap's data from :func:`cap_on_twins`' rows: per loop draw its delay and the
-    sets that held, less those that diverged on its twin in the cap's check."""
+    """The loop cap's data (:func:`tuner.drl.loopcap.fit_loop_cap`) from the teacher's loop
+    draws as :func:`cap_on_twins` takes them: per draw its delay and the sets that held, less
+    those that diverged on its twin in the cap's check (none without the check)."""
     return [(r["loop_delay_s"], set(r["held"]) - set(r.get("cap_twin_failed", ())))
             for _, _, r, _ in draws]
 
@@ -471,8 +472,9 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
                                n_features=cfg.n_features, n_actions=cfg.n_actions)
     table = ACTION_SETS[cfg.actions]
     rows, taught, env_steps = [], [], 0
-    loops: list[tuple[float, set[int]]] = []  # teacher_loop_cap: (loop delay, the sets held)
-    on_twins: list[tuple[int, Any, dict[str, Any], set[int]]] = []  # teacher_loop_cap_twin
+    # teacher_loop_cap: per loop draw (seed, draw, row with its delay and held sets, the sets
+    # held on its twin as candidates), as cap_on_twins and cap_evidence take them
+    loops: list[tuple[int, Any, dict[str, Any], set[int]]] = []
     for s in teacher_draw_seeds(env, agent.seed, cfg):
         env.reset(seed=s)  # draws the episode's plant and link; no step is taken
         draw = env.last_draw
@@ -496,11 +498,10 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
                 row["twin_mm"] = twin_mm
         if cfg.teacher_loop_cap and draw.topology == "master":  # the cap's data (loopcap)
             held = sorted({table[x][1] for _, x in ranked} - {table[x][1] for x in failed})
-            loops.append((draw.loop_delay_s, set(held)))
             row.update(loop_delay_s=draw.loop_delay_s, held=held)
-            if cfg.teacher_loop_cap_twin:  # pool and failed: the twin candidates' results
-                on_twins.append((s, draw, row, {table[x][1] for _, x in pool}
-                                 - {table[x][1] for x in failed}))
+            on_twin = ({table[x][1] for _, x in pool} - {table[x][1] for x in failed}
+                       if cfg.teacher_twin_steps else set())  # the twin candidates that held
+            loops.append((s, draw, row, on_twin))
         env_steps += used
         n = 0  # no survivor: no demonstration on this draw
         if a is not None:
@@ -526,13 +527,12 @@ def teach(agent: DqnAgent, env: Any, *, seed: int, progress: Any = None) -> dict
                              f"{cfg.teacher_draws} draws is a loop draw; the [train] table's "
                              "topologies must include \"master\"")
         if cfg.teacher_loop_cap_twin:
-            n = cap_on_twins(env, on_twins, actions, steps=cfg.teacher_twin_steps,
+            n = cap_on_twins(env, loops, actions, steps=cfg.teacher_twin_steps,
                              shield_free=cfg.teacher_shield_free)
             env_steps += n
             if progress is not None:
                 progress.update(n)
-            loops = cap_evidence(on_twins)
-        agent.loop_cap = fit_loop_cap(loops, sets=len(actions))
+        agent.loop_cap = fit_loop_cap(cap_evidence(loops), sets=len(actions))
         if cfg.teacher_loop_cap_in_force:
             agent.loop_cap = replace(agent.loop_cap, in_force=True)
     losses = agent.pretrain(cfg.pretrain_steps) if len(agent.demos) else []
