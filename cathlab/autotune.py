@@ -8,11 +8,16 @@ beside the master the measurements and the relay's output cross the network, so 
 gain and period are those of the loop *through the link* - which is what the ZN gains must
 stabilise.
 
+:func:`identify_loop` fits a :class:`tuner.loopmodel.LoopModel` through that experiment's point:
+the live loop a DRL tuner can then certify its gains on (``cathlab run --identify``).
+
 Example:
     >>> from cathlab.scenario import load_scenario_text
     >>> r = autotune_zn(load_scenario_text(""))
     >>> round(r.ku, 2), round(r.pu, 3)
     (2.34, 0.647)
+    >>> identify_loop(load_scenario_text("")).dead_samples   # no link: the sample delay only
+    2
 """
 
 from __future__ import annotations
@@ -23,8 +28,10 @@ from dataclasses import replace
 from cathlab.lockstep import Lockstep
 from cathlab.scenario import Scenario
 from cathlab.stack import build_stack
+from sim import AxisParams
 from slave import Gains, Pid
 from tuner import FixedTuner
+from tuner.loopmodel import LoopModel
 from tuner.zn import _FORCE_UNIT, AutotuneError, AutotuneResult, Relay
 
 _MM = 1000.0
@@ -85,4 +92,16 @@ def autotune_zn(scenario: Scenario, *, seed: int | None = None, setpoint_mm: flo
                         f"{where} for {max_time_s:g} s")
 
 
-__all__ = ["AutotuneError", "RelayController", "autotune_zn"]
+def identify_loop(scenario: Scenario, *, nominal: AxisParams | None = None,
+                  seed: int | None = None) -> LoopModel:
+    """The live loop of ``scenario`` (:mod:`tuner.loopmodel`): :func:`autotune_zn`'s relay point,
+    fitted on ``nominal`` (default: the scenario's own axial plant, its design model) with the
+    scenario's controller period, D scale and filter. Raises :class:`tuner.zn.AutotuneError` or
+    ``ValueError`` (one line) when the relay finds no limit cycle or no dead time explains it."""
+    r = autotune_zn(scenario, seed=seed)
+    ctl = scenario.controller
+    return LoopModel.fit(r.ku, r.pu, nominal=scenario.plant.axial if nominal is None else nominal,
+                         dt=ctl.dt, d_scale=ctl.d_scale, d_filter_tau=ctl.d_filter_tau)
+
+
+__all__ = ["AutotuneError", "RelayController", "autotune_zn", "identify_loop"]

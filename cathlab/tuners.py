@@ -177,15 +177,22 @@ def _checked(gains: dict[str, Gains], scenario: Scenario, path: Path) -> dict[st
 def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None,
                 policy: Path | None = None, online: bool = False,
                 checkpoint: Path | None = None, fallback: bool = False,
-                progress: Callable[[int, int, float], object] | None = None) -> Tuner:
+                progress: Callable[[int, int, float], object] | None = None,
+                identify: bool = False) -> Tuner:
     """The tuner ``name`` set up for ``scenario``.
 
-    ``drl`` runs ``policy``, by default :data:`SHIPPED_POLICY`. ``zn`` and ``optimal`` use a
+    ``drl`` runs ``policy``, by default :data:`SHIPPED_POLICY`; with ``identify`` it first
+    identifies the scenario's loop (:func:`cathlab.autotune.identify_loop`: ZN's relay through
+    the link, fitted on the scenario's own plant) and takes, while the loop crosses the network,
+    only the actions the model certifies (:mod:`tuner.loopmodel`). ``zn`` and ``optimal`` use a
     saved gains file (``gains_file``, else the default ``tuned/<scenario>.<tuner>.json`` if
     present), else they tune now (``progress``: as :func:`tune`'s).
     """
     if name not in known_tuners():
         raise ScenarioError(f"tuner {name!r} is not known: expected one of {', '.join(known_tuners())}")
+    if identify and (name != "drl" or gains_file is not None):
+        raise ScenarioError(f"--identify applies to --tuner drl (without --gains); got tuner {name!r}"
+                            + (" with --gains" if gains_file is not None else ""))
     if gains_file is not None:
         tname, gains = load_gains(gains_file)
         return TunedGains(tname, _checked(gains, scenario, gains_file))
@@ -200,7 +207,16 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
                 raise ScenarioError("tuner 'drl' needs a policy file: --policy FILE (the shipped "
                                     f"{SHIPPED_POLICY} is not there)")
             policy = SHIPPED_POLICY
-        kw = {"online": online}
+        kw: dict[str, Any] = {"online": online}
+        if identify:
+            from cathlab.autotune import identify_loop
+            from tuner.zn import AutotuneError
+
+            try:
+                kw["model"] = identify_loop(scenario)
+            except (AutotuneError, ValueError) as exc:
+                raise ScenarioError("--identify: " + " ".join(str(exc).split())) from None
+            print(f"cathlab: {kw['model'].describe()}", file=sys.stderr)
         if online and checkpoint is not None:
             kw.update(checkpoint_every=10, checkpoint_path=checkpoint)
         if fallback:  # a live tuner process: log and fall back to fixed gains, never garbage

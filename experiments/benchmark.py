@@ -49,8 +49,9 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   cap checked on each limit's frictionless twin (preset ``adaptive-loop-cap-twin``), stopped
   after its teacher; ``drl-loop-cap-in-force-only``: that one whose cap also holds the gains in
   force under it (preset ``adaptive-loop-cap-in-force``), stopped after its teacher;
-  ``drl-paper``: the paper's
-  agent),
+  ``drl-loop-cap-ident-only``: drl-loop-cap-only's policy files deployed with the live loop
+  identified by ZN's relay experiment (:data:`IDENTIFIED_METHODS`, :mod:`tuner.loopmodel`);
+  ``drl-paper``: the paper's agent),
   evaluated as deployed (the live tuner in the tuner node).
 
 ``zn`` and ``oracle`` are tuned once per condition (cached in ``OUT/tuned.csv``). Outputs in
@@ -89,6 +90,11 @@ TUNED_ON = {"oracle-nominal": ("nominal", "oracle")}
 RESULT_FIELDS = ("condition", "family", "method", "train_seed", "eval_seed", "final_error_mm",
                  "max_error_mm", "unstable", "kp", "ki", "kd")
 TUNED_FIELDS = ("condition", "method", "key", "kp", "ki", "kd")
+#: Learned methods deployed with the loop identified first: the relay experiment ZN runs on each
+#: condition (the same one, at :data:`ORACLE_SEED`) fits a :class:`tuner.loopmodel.LoopModel` on
+#: the base scenario's nominal plant, and the tuner takes only actions it certifies while the
+#: loop crosses the network
+IDENTIFIED_METHODS = ("drl-loop-cap-ident-only",)
 
 
 @dataclass(frozen=True)
@@ -125,6 +131,10 @@ SUITES: dict[str, Suite] = {
     #: led to the twin check of the cap and to holding the gains in force under it
     #: (``drl-loop-cap-twin-only``, ``drl-loop-cap-in-force-only``), which are judged here
     "loops-fresh3": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_064, 10_084))),
+    #: and on 20 more, disjoint from all five (and from 10,084, the seed of the fixed-gain runs
+    #: that checked the identified loop's certificates while it was built): two ``loops-fresh3``
+    #: traces led to identifying the live loop (``drl-loop-cap-ident-only``), judged here
+    "loops-fresh4": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_085, 10_105))),
 }
 
 
@@ -175,7 +185,8 @@ def run_task(task: Task) -> dict[str, Any]:
         from tuner.drl import DrlTuner
 
         torch.set_num_threads(1)
-        tuner = DrlTuner(task.policy)
+        model = identified_model(task, s) if task.method in IDENTIFIED_METHODS else None
+        tuner = DrlTuner(task.policy, model=model)
     else:
         g = Gains(*task.gains) if task.gains is not None else s.controller.axial
         tuner = TunedGains(task.method, {"axial": g, "rotation": s.controller.rotation})
@@ -188,6 +199,26 @@ def run_task(task: Task) -> dict[str, Any]:
             "max_error_mm": float(r.metrics.max_error_mm),
             "unstable": bool(r.metrics.max_error_mm > UNSTABLE_MM),
             "kp": final.kp, "ki": final.ki, "kd": final.kd}
+
+
+_MODELS: dict[tuple[str, str], Any] = {}
+
+
+def identified_model(task: Task, s: Any) -> Any:
+    """The :class:`tuner.loopmodel.LoopModel` of ``task``'s condition (scenario ``s``): ZN's relay
+    experiment on it (at :data:`ORACLE_SEED`), fitted on the base scenario's nominal axial
+    plant; cached per worker."""
+    import json
+
+    from cathlab.autotune import identify_loop
+    from cathlab.scenario import load_scenario_data
+
+    key = (task.condition, json.dumps(task.base, sort_keys=True, default=str))
+    if key not in _MODELS:
+        nominal = load_scenario_data(task.base, base_dir=Path(task.base_dir) if task.base_dir
+                                     else None).plant.axial
+        _MODELS[key] = identify_loop(s, nominal=nominal, seed=ORACLE_SEED)
+    return _MODELS[key]
 
 
 def tune_task(job: tuple[dict, str | None, str, str, int, Suite]) -> dict[str, Any]:
@@ -368,6 +399,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-loop-cap-150-only": "adaptive-loop-cap-150-only",
                    "drl-loop-cap-twin-only": "adaptive-loop-cap-twin-only",
                    "drl-loop-cap-in-force-only": "adaptive-loop-cap-in-force-only",
+                   "drl-loop-cap-ident-only": "adaptive-loop-cap-only",
                    "drl-paper": "paper"}
 
 
@@ -412,8 +444,9 @@ def run_benchmark(*, suite: str = "full", out: Path = Path("results/benchmark"),
                      methods=[m for m in chosen if m in FIXED_METHODS], say=say)
 
 
-__all__ = ["POLICY_PREFIXES", "SUITES", "Benchmark", "Suite", "Task", "benchmark", "find_policies",
-           "run_benchmark", "run_task", "tune_task"]
+__all__ = ["IDENTIFIED_METHODS", "POLICY_PREFIXES", "SUITES", "Benchmark", "Suite", "Task",
+           "benchmark", "find_policies", "identified_model", "run_benchmark", "run_task",
+           "tune_task"]
 
 
 if __name__ == "__main__":  # ``python -m experiments.benchmark``: a shim onto the command line

@@ -176,6 +176,8 @@ HAND: list[Case] = [
     Case(("run", "paper", "--set", "plant.backlash.half_width_m=1e-5"),
          "plant.backlash: only allowed with plant.variant = \"backlash\""),
     Case(("run", "paper", "--tuner", "drl", "--policy", "{corrupt_pt}"), "unreadable (truncated or corrupt?)"),
+    Case(("run", "paper", "--tuner", "zn", "--identify"),
+         "--identify applies to --tuner drl (without --gains); got tuner 'zn'"),
     Case(("run", "paper", "--gains", "{missing}.json"), "gains file not found"),
     Case(("run", "{toml_bad}"), "not valid TOML"),
     Case(("tune", "paper", "--tuner", "zn", "--out", "/proc/nope/g.json"), "cannot create the folder '/proc/nope'"),

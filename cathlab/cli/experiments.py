@@ -170,7 +170,7 @@ def run_recording_plot(mod: ModuleType, options: dict[str, Any]) -> int:
 
 def add_benchmark(p: argparse.ArgumentParser) -> None:
     p.add_argument("--suite", choices=("small", "full", "nominal", "loops", "loops-fresh",
-                                        "loops-fresh2", "loops-fresh3"),
+                                        "loops-fresh2", "loops-fresh3", "loops-fresh4"),
                    help="condition suite (experiments/benchmark.py SUITES; default full)")
     p.add_argument("--out", type=Path, help="output folder (default results/benchmark)")
     p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
@@ -195,7 +195,9 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-only), "
                    "adaptive-loop-cap-150-only-s<k>.pt (drl-loop-cap-150-only), "
                    "adaptive-loop-cap-twin-only-s<k>.pt (drl-loop-cap-twin-only), "
-                   "adaptive-loop-cap-in-force-only-s<k>.pt (drl-loop-cap-in-force-only) and "
+                   "adaptive-loop-cap-in-force-only-s<k>.pt (drl-loop-cap-in-force-only), "
+                   "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-ident-only) again (the loop "
+                   "identified by ZN's relay first) and "
                    "paper-s<k>.pt (drl-paper) (when "
                    "omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
@@ -205,7 +207,7 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "drl-shield-free-dagger-only,drl-loop-flag-only,drl-tracking-dagger-only,"
                    "drl-loop-flag-23-only,drl-gentlest-only,drl-loop-stratified-only,drl-loop-cap-only,"
                    "drl-loop-cap-150-only,drl-loop-cap-twin-only,"
-                   "drl-loop-cap-in-force-only,drl-paper "
+                   "drl-loop-cap-in-force-only,drl-loop-cap-ident-only,drl-paper "
                    "(default: all)")
     p.add_argument("--conditions", type=_csv, metavar="C[,C]",
                    help="a subset of the suite's conditions (default: the whole suite)")

@@ -255,6 +255,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--tuner", choices=known_tuners(), help="tuner to use (overrides tuner.name)")
     r.add_argument("--gains", type=Path, metavar="FILE", help="run with gains saved by cathlab tune")
     r.add_argument("--policy", type=Path, metavar="FILE", help="policy file for --tuner drl")
+    r.add_argument("--identify", action="store_true",
+                   help="--tuner drl: identify the loop first (ZN's relay through the link) and, "
+                   "while it crosses the network, take only gains the model holds stable")
     r.add_argument("--seed", type=SEED, help="seed (overrides the scenario's)")
     r.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     r.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")

@@ -33,12 +33,17 @@ Example:
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from slave import Gains
 from tuner.actions import ACTION_NAMES, DISCRETE_ACTIONS, N_ACTIONS, GainRule
 from tuner.drl.loopcap import LoopCap
 from tuner.features import LATENCY_UNIT_S
+
+if TYPE_CHECKING:
+    from tuner.loopmodel import LoopModel
 
 __all__ = ["ACTION_NAMES", "DISCRETE_ACTIONS", "N_ACTIONS", "BoundingActor", "PolicyState"]
 
@@ -69,6 +74,9 @@ class PolicyState:
         self._pushed = 0  # windows pushed since begin (the reset observation is not one)
         #: The loop-delay cap (:mod:`tuner.drl.loopcap`), applied when the loop flag is on.
         self.cap = cap
+        #: The identified loop (:mod:`tuner.loopmodel`), set by the live tuner: when it
+        #: certifies some allowed action, only certified actions are allowed (before the cap).
+        self.model: LoopModel | None = None
         self._cap_at: tuple[int, int] | None = None
         if cap is not None:
             names = tuple(features or ())
@@ -110,13 +118,27 @@ class PolicyState:
         return self._stack.copy()
 
     def mask(self) -> np.ndarray:
-        """Allowed actions at the commanded gains (and, with a :attr:`cap` and the loop flag
-        on, on the loop latency measured: :meth:`loop_latency_s`)."""
+        """Allowed actions at the commanded gains: with a :attr:`model`, those whose gains it
+        certifies, if any; otherwise (and with a :attr:`cap` and the loop flag on) those the cap
+        allows on the loop latency measured (:meth:`loop_latency_s`)."""
         m = self.bounding.mask(self.log_gains)
+        if self.model is not None:
+            ok = m & self.certified_actions()
+            if ok.any():
+                return ok
         latency = self.loop_latency_s()
         if latency is not None:
             m &= self.cap.mask(self.bounding, self.log_gains, latency)
         return m
+
+    def certified_actions(self) -> np.ndarray:
+        """Per action, whether :attr:`model` certifies the gains it would leave."""
+        if self.model is None:
+            raise ValueError("certified_actions() needs a model")
+        b = self.bounding
+        left = np.array([b.gains(b.apply(self.log_gains, a)).as_tuple()
+                         for a in range(b.n_actions)])
+        return self.model.certified(left)
 
     def loop_latency_s(self) -> float | None:
         """The loop delay the cap acts on: ``None`` without a cap or with the loop flag off;

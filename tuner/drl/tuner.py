@@ -18,6 +18,11 @@ for step (tested). Its ``period_s`` is the policy's training period.
 ``epsilon`` (default 0: no random gains on a live drive unless asked) explores;
 ``checkpoint_every=N`` saves the live policy atomically to ``checkpoint_path`` every N windows.
 
+``model=`` (a :class:`tuner.loopmodel.LoopModel`, the live loop identified by a relay
+experiment) restricts the actions, while the loop crosses the network (the node's ``loop``
+flag), to those whose gains the model certifies stable, whenever it certifies one; with none
+certified, or the PID on the slave, the policy's own mask (and loop-delay cap) applies.
+
 A missing, corrupt or incompatible policy raises :class:`~tuner.drl.errors.PolicyError` at
 construction. :meth:`DrlTuner.or_fallback` logs that error and returns a fixed-gain tuner
 instead, so a bad file never reaches the drive as garbage gains.
@@ -49,6 +54,7 @@ from tuner.shield import Shield, ShieldConfig
 if TYPE_CHECKING:
     from tuner.drl.agent import DqnAgent
     from tuner.drl.policy import Policy
+    from tuner.loopmodel import LoopModel
 
 log = logging.getLogger("cathlab.tuner.drl")
 
@@ -88,8 +94,10 @@ class DrlTuner(Tuner):
         checkpoint_every: int | None = None,
         checkpoint_path: str | Path | None = None,
         seed: int | None = None,
+        model: LoopModel | None = None,
     ) -> None:
         from tuner.drl.policy import Policy, load_policy
+        from tuner.loopmodel import LoopModel
 
         if isinstance(policy, Policy):
             self.policy = policy
@@ -109,6 +117,10 @@ class DrlTuner(Tuner):
             if not online:
                 raise ValueError("checkpoint_every only applies with online=True (nothing changes "
                                  "otherwise)")
+        if model is not None and not isinstance(model, LoopModel):
+            raise TypeError(f"model = {model!r}: expected a tuner.loopmodel.LoopModel or None")
+        #: The identified loop (module docstring), used while :attr:`loop` is on.
+        self.model = model
         self.spec = self.policy.spec
         self.period_s = self.spec.period_s
         self.online = bool(online)
@@ -151,6 +163,7 @@ class DrlTuner(Tuner):
             self.agent.rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1,)))
         # self.loop (Tuner.loop, set by the tuner node): the "adaptive-loop" set's flag
         self.state.begin(self.spec.start_observation(start, loop=self.loop), start)
+        self.state.model = self.model if self.loop else None
         self._prev = None
         new = self._choose_and_command()
         return {**gains, "axial": new}

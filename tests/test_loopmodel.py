@@ -1,0 +1,253 @@
+"""The identified loop (tuner/loopmodel.py): its fit, its stability count against python-control,
+its certificates against the simulator, and the live tuner's mask that uses it."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import control as ct
+import numpy as np
+import pytest
+from loop_reference import python_control_unstable
+
+from sim import AxisParams
+from tuner.actions import GRID
+from tuner.loopmodel import MAX_DEAD_S, LoopModel, _plant_z
+
+ROOT = Path(__file__).resolve().parents[1]
+NOMINAL = AxisParams()
+DT = 1e-3
+
+
+def test_the_fit_finds_the_dead_time_and_the_gain_of_a_known_loop():
+    """A loop with 40 samples of dead time and gain x1.6 on the nominal plant: its phase
+    crossover (python-control's margin) fitted back gives 40 and 1.6."""
+    num, den = _plant_z(NOMINAL, DT)
+    plant = 1.6 * ct.tf(list(num), list(den), DT) * ct.tf([1.0], [1.0] + [0.0] * 40, DT)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        gm, _pm, wg, _wp = ct.margin(plant)
+    fitted = LoopModel.fit(float(gm), 2 * math.pi / float(wg), nominal=NOMINAL)
+    assert fitted.dead_samples == 40
+    assert fitted.gain == pytest.approx(1.6, rel=1e-3)
+
+
+@pytest.mark.parametrize("n", [0, 7, 60])
+def test_the_unstable_root_count_matches_python_control_on_every_grid_set(n):
+    """The argument-principle count equals the closed-loop poles outside the unit circle that
+    python-control finds, for every grid set, with and without a gain factor."""
+    model = LoopModel(NOMINAL, n, 0.8)
+    counts = model.unstable_roots(GRID)
+    scaled = model.unstable_roots(GRID, factor=2.0)
+    for i, g in enumerate(GRID):
+        assert counts[i] == python_control_unstable(model, g), (n, g)
+        doubled = (2 * g[0], 2 * g[1], 2 * g[2])
+        assert scaled[i] == python_control_unstable(model, doubled), (n, g, "x2")
+    assert 0 < int(np.sum(counts == 0)) < len(GRID)  # both kinds are in the check
+
+
+def test_certified_means_stable_with_the_gain_margin_too():
+    m = LoopModel(NOMINAL, 106, 1.0)
+    one = m.unstable_roots(GRID) == 0
+    margin = m.unstable_roots(GRID, m.gain_margin) == 0
+    assert (m.certified(GRID) == (one & margin)).all()
+    assert not (m.certified(GRID) & ~one).any()
+    assert (LoopModel(NOMINAL, 106, 1.0, gain_margin=1.0).certified(GRID) == one).all()
+
+
+@pytest.mark.parametrize("kwargs, what", [
+    (dict(ku=0.0, pu=1.0), "ku = 0.0: expected a finite value > 0 N/mm"),
+    (dict(ku=math.nan, pu=1.0), "ku = nan"),
+    (dict(ku=True, pu=1.0), "ku = True"),
+    (dict(ku=1.0, pu=-1.0), "pu = -1.0: expected a finite value > 0 s"),
+    (dict(ku=1.0, pu=1e-3), "expected a period longer than two control periods"),
+    (dict(ku=1.0, pu=60.0), "of dead time, expected at most 5 s"),
+    (dict(ku=1.0, pu=1.0, gain_margin=0.5), "gain_margin = 0.5: expected a finite factor >= 1"),
+])
+def test_a_bad_relay_point_or_margin_is_refused_in_one_line(kwargs, what):
+    with pytest.raises(ValueError) as exc:
+        LoopModel.fit(nominal=NOMINAL, **kwargs)
+    assert what in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_a_bad_model_field_is_refused_in_one_line():
+    for kw, what in ((dict(dead_samples=-1), "dead_samples = -1"),
+                     (dict(dead_samples=int(MAX_DEAD_S / DT) + 1), "dead_samples = 5001"),
+                     (dict(dead_samples=2.0), "dead_samples = 2.0"),
+                     (dict(gain=0.0), "gain = 0.0")):
+        args = {"dead_samples": 3, "gain": 1.0, **kw}
+        with pytest.raises(ValueError, match=what):
+            LoopModel(NOMINAL, **args)
+
+
+# -- against the simulator: the relay through the link, then the sets it certifies --------------
+
+@pytest.fixture(scope="module")
+def loop_100():
+    """The benchmark's loop_100 condition (100 ms each way, PID beside the master) and its
+    model, from ZN's relay experiment on it."""
+    from cathlab.autotune import autotune_zn
+    from cathlab.scenario import load_scenario, resolve_scenario
+    from experiments.conditions import condition
+
+    base = load_scenario(resolve_scenario("adaptive"))
+    s = condition(base, "loop_100")
+    r = autotune_zn(s, seed=1000)
+    ctl = s.controller
+    return s, LoopModel.fit(r.ku, r.pu, nominal=base.plant.axial, dt=ctl.dt,
+                            d_scale=ctl.d_scale, d_filter_tau=ctl.d_filter_tau)
+
+
+def _max_error(s, gains, seconds: int = 30) -> float:
+    from cathlab.lockstep import run_lockstep
+    from cathlab.tuners import TunedGains
+    from slave import Gains
+
+    run = s.edit(setpoints={**s.setpoints, "count": seconds}, duration_s=None)
+    tuner = TunedGains("x", {"axial": Gains(*gains), "rotation": s.controller.rotation})
+    return run_lockstep(run, tuner=tuner, seed=10_084, trace=False).metrics.max_error_mm
+
+
+def test_on_the_100_ms_loop_the_model_finds_the_network_delay(loop_100):
+    _s, m = loop_100
+    # 2 x 100 ms of link plus the lockstep's sampling of it: 200-210 ms beyond the sample delay
+    assert 0.200 <= m.dead_samples * m.dt <= 0.210
+    assert m.gain == pytest.approx(1.0, abs=0.1)  # the plant is the nominal one
+
+
+@pytest.mark.slow
+def test_on_the_100_ms_loop_what_the_model_certifies_holds_and_what_it_rejects_diverges(loop_100):
+    """The start gains and a set the loop-delay cap allowed at 100 ms diverge in the simulator,
+    and the model rejects them; two sets it certifies hold."""
+    s, m = loop_100
+    rejected = [(1.2, 1.0, 0.01), (0.8, 0.05, 0.8)]
+    accepted = [(0.2, 0.05, 0.2), (0.2, 0.3, 0.8)]
+    assert m.certified(rejected).tolist() == [False, False]
+    assert m.certified(accepted).tolist() == [True, True]
+    for g in rejected:
+        assert _max_error(s, g) > 2.0, g
+    for g in accepted:
+        assert _max_error(s, g) < 0.5, g
+
+
+# -- the live tuner's mask ----------------------------------------------------------------------
+
+CAP_POLICY = ROOT / "policies" / "adaptive" / "adaptive-loop-cap-only-s3.pt"
+
+
+def test_with_a_model_every_pick_on_a_loop_is_certified_and_without_the_loop_flag_none_is_masked():
+    from slave import Gains
+    from tuner.base import TuningObservation
+    from tuner.drl import DrlTuner
+
+    model = LoopModel(NOMINAL, 205, 1.0)
+    start = {"axial": Gains(1.2, 1.0, 0.01)}
+    rng = np.random.default_rng(0)
+
+    def picks(tuner: DrlTuner, loop: bool) -> list[Gains]:
+        tuner.loop = loop
+        out = [tuner.reset(start)["axial"]]
+        for k in range(12):
+            errors = rng.normal(0.0, 0.02, 1000)
+            obs = TuningObservation(t=float(k + 1), setpoint_mm=0.1, errors_mm=errors,
+                                    gains={"axial": tuner.state.gains}, loop=loop,
+                                    loop_latency_s=0.1 if loop else 0.0)
+            new = tuner.update(obs)
+            out.append(new["axial"] if new else out[-1])
+        return out
+
+    on = picks(DrlTuner(CAP_POLICY, model=model), True)
+    assert model.certified([g.as_tuple() for g in on]).all(), on
+    assert not model.certified([start["axial"].as_tuple()]).any()  # so the first pick moved
+    # the same tuner without the loop flag, or without a model on the loop, runs as before
+    rng = np.random.default_rng(0)
+    off_with = picks(DrlTuner(CAP_POLICY, model=model), False)
+    rng = np.random.default_rng(0)
+    off_without = picks(DrlTuner(CAP_POLICY), False)
+    assert off_with == off_without
+
+
+def test_a_model_that_certifies_nothing_leaves_the_policys_own_mask():
+    from slave import Gains
+    from tuner.drl import DrlTuner
+
+    hopeless = LoopModel(NOMINAL, 2000, 50.0)  # 2 s of dead time and x50: nothing holds
+    t = DrlTuner(CAP_POLICY, model=hopeless)
+    t.loop = True
+    t.reset({"axial": Gains(1.2, 1.0, 0.01)})
+    assert not t.state.certified_actions().any()
+    plain = DrlTuner(CAP_POLICY)
+    plain.loop = True
+    plain.reset({"axial": Gains(1.2, 1.0, 0.01)})
+    assert (t.state.mask() == plain.state.mask()).all()
+
+
+def test_a_model_of_the_wrong_type_is_refused():
+    from tuner.drl import DrlTuner
+
+    with pytest.raises(TypeError, match="expected a tuner.loopmodel.LoopModel"):
+        DrlTuner(CAP_POLICY, model=(205, 1.0))
+
+
+@pytest.mark.slow
+def test_the_identified_loop_keeps_a_diverging_benchmark_run_under_2_mm():
+    """drl-loop-cap-only seed 3 leaves 2 mm on the full suite's loop_100, evaluation seed 10,001
+    (docs/results/benchmark); the same policy deployed with the identified loop does not. The
+    safety property of drl-loop-cap-ident-only: breaking the mask (ignoring the model) fails
+    here."""
+    from cathlab.scenario import load_scenario, resolve_scenario
+    from experiments.benchmark import SUITES, Task, run_task
+
+    base = load_scenario(resolve_scenario("adaptive"))
+    suite = SUITES["full"]
+    common = dict(base=base.to_data(resolved=True),
+                  base_dir=str(base.base_dir) if base.base_dir else None, condition="loop_100",
+                  train_seed=3, eval_seed=10_001, setpoints=suite.setpoints, warmup=suite.warmup,
+                  policy=str(CAP_POLICY))
+    capped = run_task(Task(method="drl-loop-cap-only", **common))
+    identified = run_task(Task(method="drl-loop-cap-ident-only", **common))
+    assert capped["unstable"], capped
+    assert not identified["unstable"] and identified["max_error_mm"] < 1.0, identified
+
+
+# -- the command line -----------------------------------------------------------------------------
+
+LOOP_100 = ["--set", "network.topology=master", "--set", "network.master_to_slave.delay_s=0.1",
+            "--set", "network.slave_to_master.delay_s=0.1", "--set", "setpoints.count=16"]
+
+
+def test_run_identify_says_what_it_found_and_holds_only_certified_gains(capsys, tmp_path,
+                                                                         monkeypatch):
+    import json
+
+    from cathlab.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "adaptive", *LOOP_100, "--tuner", "drl", "--policy", str(CAP_POLICY),
+                 "--identify", "--json"]) == 0
+    out = capsys.readouterr()
+    assert "identified loop: 205 ms of dead time" in out.err
+    summary = json.loads(out.out)
+    g = summary["final_gains"]["axial"]
+    assert summary["max_error_mm"] < 2.0
+    model = LoopModel(NOMINAL, 205, 1.04)
+    assert model.certified([(g["kp"], g["ki"], g["kd"])]).all(), g
+
+
+@pytest.mark.parametrize("args, what", [
+    (["--tuner", "zn", "--identify"], "--identify applies to --tuner drl (without --gains); got "
+                                      "tuner 'zn'"),
+    (["--tuner", "drl", "--identify", "--set", "network.topology=master",
+      "--set", "network.master_to_slave.delay_s=6.0"], "--identify: "),
+])
+def test_run_identify_refuses_what_it_cannot_do_in_one_line(args, what, capsys, tmp_path,
+                                                           monkeypatch):
+    from cathlab.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "adaptive", "--policy", str(CAP_POLICY), "--set", "setpoints.count=12",
+                 *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and what in err[0], err

@@ -1,0 +1,192 @@
+"""The live loop identified by a relay experiment: which PID gains it can hold, before they run.
+
+A learning tuner knows the loop only through the plants it was trained on. On a loop closed
+across the network (the PID beside the master) the delay costs gain margin, and a gain set that
+held on every training draw near that delay can still diverge on the plant at hand (README, "Two
+fixes for those two runs"). The relay experiment that Ziegler-Nichols runs on the live loop
+(:func:`cathlab.autotune.autotune_zn`: through the link where the loop crosses it) measures one
+point of the loop's frequency response: at the period ``Pu`` its phase is -180 deg and its gain
+``1 / Ku``. :class:`LoopModel` turns that point into a model of the whole loop and asks, for any
+gain set, whether the closed loop is stable - an exact eigenvalue question on the model, not an
+extrapolation from training draws.
+
+**Model.** The loop in one control period ``dt`` (z-domain): the nominal axial plant
+``1000 / ((tau s + 1)(m s^2 + c s + k))`` mm per N (the scenario's design model, ZOH at
+``dt``), the one-sample computation delay of :class:`slave.SlaveCore`, ``n`` further samples of
+dead time and a gain ``K``; the PID is :class:`slave.Pid`'s discrete law (integral updated before
+the output, the derivative on the measurement through its first-order filter, the paper's
+``d_scale``). ``n`` and ``K`` are fitted so that the model has the relay's point exactly: ``n``
+makes the phase -180 deg at ``2 pi / Pu``, ``K`` makes the gain ``1 / Ku`` there. They absorb
+the network's delay and the plant's departure from the nominal at the one frequency the relay
+saw; the shape elsewhere is the nominal's.
+
+**Certificate** (:meth:`LoopModel.certified`). A gain set is certified when the closed loop of
+the model is stable with the loop gain x1 and x ``gain_margin`` (default 1.25, about 2 dB, for
+the relay's describing-function error, a few per cent in Ku, and the unmodelled). Stability is
+counted by the argument principle: the characteristic polynomial
+``z^n A(z) + g K N_C(z) N_P(z)`` has all its roots inside the unit circle when its phase winds
+once per root around the circle - evaluated on a grid dense near z = 1, where the slow poles
+of the plant and the integrator sit, and fine enough for the ``z^n`` term. It is vectorised over
+gain sets (a mask of 55 actions on a 200 ms loop takes a few ms).
+
+The model is linear: Coulomb friction, backlash and the flexible catheter enter only through
+the relay's point. It is a model of the loop, not a proof about the plant: the benchmark
+measures how often its certificates hold (README).
+
+Example:
+    >>> from sim import AxisParams
+    >>> m = LoopModel.fit(2.3492, 0.6459, nominal=AxisParams())   # the rigid plant, no link
+    >>> m.dead_samples, round(m.gain, 2)
+    (2, 0.99)
+    >>> m.certified([(1.2, 1.0, 0.01), (3.0, 0.05, 0.2), (3.0, 0.05, 3.0)]).tolist()
+    [True, False, True]
+    >>> far = LoopModel.fit(0.4545, 1.6165, nominal=AxisParams())  # 100 ms each way, master side
+    >>> far.dead_samples, far.certified([(1.2, 1.0, 0.01), (0.2, 0.3, 0.8)]).tolist()
+    (205, [False, True])
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim import AxisParams
+from slave import D_SCALE
+
+#: The longest dead time a model may have (s): beyond it the relay's point is not a delay of the
+#: loops this project studies, and the certificate's grid would grow without bound.
+MAX_DEAD_S = 5.0
+
+
+def _finite_positive(name: str, v: object, unit: str = "") -> float:
+    if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+        raise ValueError(f"LoopModel {name} = {v!r}: expected a finite value > 0{unit}")
+    return float(v)
+
+
+def _plant_z(axis: AxisParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Numerator and denominator (descending powers of z) of the nominal plant, mm per N, ZOH
+    at ``dt``, times the one-sample computation delay."""
+    from scipy.signal import cont2discrete
+
+    den = np.polymul([axis.motor_tau, 1.0], [axis.mass, axis.damping, axis.stiffness])
+    num, dd, _ = cont2discrete(([1000.0], den), dt, method="zoh")
+    num = np.trim_zeros(np.atleast_1d(np.squeeze(num)), "f")
+    return num, np.polymul(np.atleast_1d(dd), [1.0, 0.0])
+
+
+@dataclass(frozen=True)
+class LoopModel:
+    """The identified loop (module docstring): the nominal plant at ``dt`` with ``dead_samples``
+    more samples of dead time and the gain ``gain`` on it; build it with :meth:`fit`."""
+
+    nominal: AxisParams
+    dead_samples: int
+    gain: float
+    dt: float = 1e-3
+    d_scale: float = D_SCALE
+    d_filter_tau: float = 5e-3
+    gain_margin: float = 1.25
+    _grid: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        _finite_positive("gain", self.gain)
+        _finite_positive("dt", self.dt, " s")
+        _finite_positive("d_scale", self.d_scale)
+        if not (isinstance(self.d_filter_tau, (int, float)) and not isinstance(self.d_filter_tau, bool)
+                and math.isfinite(self.d_filter_tau) and self.d_filter_tau >= 0):
+            raise ValueError(f"LoopModel d_filter_tau = {self.d_filter_tau!r}: expected a finite "
+                             "time >= 0 s")
+        if not (isinstance(self.gain_margin, (int, float)) and not isinstance(self.gain_margin, bool)
+                and math.isfinite(self.gain_margin) and self.gain_margin >= 1):
+            raise ValueError(f"LoopModel gain_margin = {self.gain_margin!r}: expected a finite "
+                             "factor >= 1")
+        most = int(MAX_DEAD_S / self.dt)
+        if (isinstance(self.dead_samples, bool) or not isinstance(self.dead_samples, int)
+                or not 0 <= self.dead_samples <= most):
+            raise ValueError(f"LoopModel dead_samples = {self.dead_samples!r}: expected an integer "
+                             f"in [0, {most}] ({MAX_DEAD_S:g} s at dt = {self.dt:g} s)")
+        object.__setattr__(self, "_grid", self._precompute())
+
+    @classmethod
+    def fit(cls, ku: float, pu: float, *, nominal: AxisParams, dt: float = 1e-3,
+            d_scale: float = D_SCALE, d_filter_tau: float = 5e-3,
+            gain_margin: float = 1.25) -> LoopModel:
+        """The model through the relay's point: ultimate gain ``ku`` (N/mm) and period ``pu``
+        (s) of the live loop (:class:`tuner.zn.AutotuneResult`). Raises ``ValueError`` (one
+        line) for a point no dead time of at most :data:`MAX_DEAD_S` can explain."""
+        ku = _finite_positive("ku", ku, " N/mm")
+        pu = _finite_positive("pu", pu, " s")
+        dt = _finite_positive("dt", dt, " s")
+        w = 2.0 * math.pi / pu
+        if w * dt >= math.pi:
+            raise ValueError(f"LoopModel pu = {pu!r}: expected a period longer than two control "
+                             f"periods ({2 * dt:g} s)")
+        num, den = _plant_z(nominal, dt)
+        z = np.exp(1j * w * dt)
+        g0 = np.polyval(num, z) / np.polyval(den, z)
+        phase = float(np.angle(g0))
+        phase = phase - 2.0 * math.pi if phase > 0 else phase
+        # the dead time supplies the rest of the -180 deg at w (none when the nominal lags more)
+        extra = (math.pi + phase) / (w * dt)
+        n = max(0, int(round(extra)))
+        if n * dt > MAX_DEAD_S:
+            raise ValueError(f"LoopModel pu = {pu!r} s: the relay's point needs {n * dt:.3g} s of "
+                             f"dead time, expected at most {MAX_DEAD_S:g} s")
+        gain = 1.0 / (ku * abs(g0))
+        return cls(nominal, n, float(gain), dt, d_scale, d_filter_tau, gain_margin)
+
+    # -- the certificate -----------------------------------------------------------------------
+    def _precompute(self) -> tuple:
+        num, den = _plant_z(self.nominal, self.dt)
+        n = self.dead_samples
+        alpha = self.dt / (self.d_filter_tau + self.dt)
+        beta = 1.0 - alpha
+        deg = n + 2 + len(den) - 1  # z^n (z - 1)(z - beta) den(z)
+        # theta in [0, pi] (real coefficients: the other half mirrors): log-dense near z = 1 for
+        # the slow poles, and >= 8 points per turn of z^n
+        theta = np.unique(np.concatenate([[0.0], np.logspace(-9, math.log10(math.pi), 3000),
+                                          np.linspace(0.0, math.pi, 8 * deg + 513)]))
+        z = np.exp(1j * theta)
+        p = np.polyval(num, z)
+        base = z ** n * (z - 1.0) * (z - beta) * np.polyval(den, z)
+        # the PID's numerator over the common denominator (z - 1)(z - beta), per gain
+        per_gain = np.stack([(z - 1.0) * (z - beta) * p,
+                             self.dt * z * (z - beta) * p,
+                             self.d_scale * alpha / self.dt * (z - 1.0) ** 2 * p])
+        return base, per_gain, deg
+
+    def unstable_roots(self, gains: Sequence[Sequence[float]] | np.ndarray,
+                       factor: float = 1.0) -> np.ndarray:
+        """Closed-loop roots on or outside the unit circle, per gain set ``(kp, ki, kd)`` (rows),
+        with the loop gain times ``factor`` (0: stable)."""
+        g = np.asarray(gains, dtype=np.float64).reshape(-1, 3)
+        base, per_gain, deg = self._grid
+        chi = base[None, :] + (factor * self.gain) * (g @ per_gain)
+        turns = np.unwrap(np.angle(chi), axis=1)
+        inside = np.rint((turns[:, -1] - turns[:, 0]) / math.pi).astype(int)
+        return deg - inside
+
+    def certified(self, gains: Sequence[Sequence[float]] | np.ndarray) -> np.ndarray:
+        """Which gain sets (rows) the model holds stable with the loop gain x1 and
+        x :attr:`gain_margin` (bool per row)."""
+        ok = self.unstable_roots(gains) == 0
+        if self.gain_margin > 1.0:
+            ok &= self.unstable_roots(gains, self.gain_margin) == 0
+        return ok
+
+    @property
+    def order(self) -> int:
+        """The closed loop's order (the characteristic polynomial's degree)."""
+        return self._grid[2]
+
+    def describe(self) -> str:
+        """One line for a log: the dead time and gain found."""
+        return (f"identified loop: {self.dead_samples * self.dt * 1000:.0f} ms of dead time beyond "
+                f"the sample delay, gain x{self.gain:.3g} on the nominal plant")
+
+
+__all__ = ["MAX_DEAD_S", "LoopModel"]
