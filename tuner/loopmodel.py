@@ -7,7 +7,7 @@ fixes for those two runs"). The relay experiment that Ziegler-Nichols runs on th
 (:func:`cathlab.autotune.autotune_zn`: through the link where the loop crosses it) measures one
 point of the loop's frequency response: at the period ``Pu`` its phase is -180 deg and its gain
 ``1 / Ku``. :class:`LoopModel` turns that point into a model of the whole loop and asks, for any
-gain set, whether the closed loop is stable - an exact eigenvalue question on the model, not an
+gain set, whether the closed loop is stable - an exact question on the model, not an
 extrapolation from training draws.
 
 **Model.** The loop in one control period ``dt`` (z-domain): the nominal axial plant
@@ -18,7 +18,8 @@ the output, the derivative on the measurement through its first-order filter, th
 ``d_scale``). ``n`` and ``K`` are fitted so that the model has the relay's point exactly: ``n``
 makes the phase -180 deg at ``2 pi / Pu``, ``K`` makes the gain ``1 / Ku`` there. They absorb
 the network's delay and the plant's departure from the nominal at the one frequency the relay
-saw; the shape elsewhere is the nominal's.
+saw; the shape elsewhere is the nominal's. (Where the nominal alone already lags more than
+-180 deg there, ``n`` is 0 and only the gain is matched.)
 
 **Certificate** (:meth:`LoopModel.certified`). A gain set is certified when the closed loop of
 the model is stable with the loop gain x1 and x ``gain_margin`` (default 1.25, about 2 dB, for
@@ -27,7 +28,8 @@ counted by the argument principle: the characteristic polynomial
 ``z^n A(z) + g K N_C(z) N_P(z)`` has all its roots inside the unit circle when its phase winds
 once per root around the circle - evaluated on a grid dense near z = 1, where the slow poles
 of the plant and the integrator sit, and fine enough for the ``z^n`` term. It is vectorised over
-gain sets (a mask of 55 actions on a 200 ms loop takes a few ms).
+gain sets: 48 sets on a 205-sample loop take ~25 ms a gain factor, against ~2.7 s for
+python-control's eigenvalues of the same loops (``bench/loopmodel.py``).
 
 The model is linear: Coulomb friction, backlash and the flexible catheter enter only through
 the relay's point. It is a model of the loop, not a proof about the plant: the benchmark
