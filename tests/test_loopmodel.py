@@ -161,7 +161,7 @@ def test_with_a_model_every_pick_on_a_loop_is_certified_and_without_the_loop_fla
     on = picks(DrlTuner(CAP_POLICY, model=model), True)
     assert model.certified([g.as_tuple() for g in on]).all(), on
     assert not model.certified([start["axial"].as_tuple()]).any()  # so the first pick moved
-    # the same tuner without the loop flag, or without a model on the loop, runs as before
+    # without the loop flag (the PID on the slave) the model changes nothing
     rng = np.random.default_rng(0)
     off_with = picks(DrlTuner(CAP_POLICY, model=model), False)
     rng = np.random.default_rng(0)
