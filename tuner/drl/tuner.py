@@ -178,13 +178,15 @@ class DrlTuner(Tuner):
         self.windows += 1
         before = self.state.gains
         self.state.push(feats)
+        # one stack and mask per window: the transition's next state is the one acted on (the
+        # mask is the costly part with an identified loop)
+        stack, mask = self.state.stack(), self.state.mask()
         if self.agent is not None and self._prev is not None:
             reward, unstable = self.spec.reward(errors)
-            self.agent.observe(self._prev[0], self._prev[1], reward, self.state.stack(), unstable,
-                               self.state.mask())
+            self.agent.observe(self._prev[0], self._prev[1], reward, stack, unstable, mask)
             if self.checkpoint_every and self.windows % self.checkpoint_every == 0:
                 self.save_checkpoint()
-        new = self._choose_and_command()
+        new = self._choose_and_command(stack, mask)
         return None if new == before else {"axial": new}
 
     def shielded(self, gains: Gains) -> None:
@@ -192,8 +194,10 @@ class DrlTuner(Tuner):
         self.state.log_gains = self.state.bounding.start(gains)
 
     # -- helpers -------------------------------------------------------------------------------
-    def _choose_and_command(self) -> Gains:
-        stack, mask = self.state.stack(), self.state.mask()
+    def _choose_and_command(self, stack: np.ndarray | None = None,
+                            mask: np.ndarray | None = None) -> Gains:
+        if stack is None or mask is None:
+            stack, mask = self.state.stack(), self.state.mask()
         if self.agent is not None:
             a = self.agent.act(stack, mask, epsilon=self.epsilon)
         else:
