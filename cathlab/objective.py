@@ -52,7 +52,8 @@ def _int_in(name: str, value: Any, lo: int, hi: int) -> int:
 
 
 class PidObjective:
-    """IAE (or ITAE) of one run of a scenario, as a function of the axial gains.
+    """IAE (or ITAE, or the mean final error) of one run of a scenario, as a function of the
+    axial gains.
 
     Args:
         plant_params: the plant.
@@ -63,7 +64,10 @@ class PidObjective:
         seed: seed of the setpoint draw (for a table), of the sensor noise and the channels.
         publish_hz: how often the master samples the source (``master.publish_hz``).
         duration_s: run length (default: the source's duration).
-        criterion: ``"iae"`` or ``"itae"``.
+        criterion: ``"iae"``, ``"itae"`` or ``"final"`` (the mean final error in mm of the
+            windows after the first ``warmup``: the benchmark's score).
+        warmup: windows the ``final`` criterion leaves out (an integer >= 0; no run's window
+            left counts as infinite cost).
         base_dir: folder a ``file`` source's relative path is resolved against.
         scenario: the rest of the run (network, topology, safety; default: none impaired).
     """
@@ -80,6 +84,7 @@ class PidObjective:
         criterion: str = "iae",
         base_dir: Path | None = None,
         scenario: Scenario | None = None,
+        warmup: int = 0,
     ) -> None:
         if not isinstance(plant_params, PlantParams):
             raise OptimizeError(f"plant_params = {plant_params!r}: expected a sim.PlantParams")
@@ -88,6 +93,7 @@ class PidObjective:
         if criterion not in CRITERIA:
             raise OptimizeError(f"criterion = {criterion!r}: expected one of {', '.join(CRITERIA)}")
         _int_in("seed", seed, 0, 2**32 - 1)
+        _int_in("warmup", warmup, 0, 10**6)
         if not (isinstance(publish_hz, (int, float)) and math.isfinite(publish_hz)
                 and 0.1 <= publish_hz <= 1e4):
             raise OptimizeError(f"publish_hz = {publish_hz!r}: expected a number in [0.1, 10000] Hz")
@@ -113,16 +119,18 @@ class PidObjective:
         self.seed = seed
         self.publish_hz = float(publish_hz)
         self.criterion = criterion
+        self.warmup = warmup
         self.duration_s = float(duration)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario, *, seed: int | None = None,
-                      criterion: str = "iae") -> PidObjective:
+                      criterion: str = "iae", warmup: int = 0) -> PidObjective:
         """The objective of a whole scenario (its network and topology included)."""
         return cls(scenario.plant, scenario.controller, scenario.setpoints,
                    seed=scenario.seed if seed is None else seed,
                    publish_hz=scenario.master.publish_hz, duration_s=scenario.duration_s,
-                   criterion=criterion, base_dir=scenario.base_dir, scenario=scenario)
+                   criterion=criterion, base_dir=scenario.base_dir, scenario=scenario,
+                   warmup=warmup)
 
     @property
     def scenario(self) -> Scenario:
@@ -169,9 +177,13 @@ class PidObjective:
         return t, stack.source.axial_at(t), x
 
     def evaluate(self, gains: Gains) -> float:
-        """The cost of one run: IAE in mm s (or ITAE in mm s^2) of the operator's error."""
+        """The cost of one run: IAE in mm s (or ITAE in mm s^2) of the operator's error, or the
+        mean final error in mm of its windows after the first ``warmup``."""
         if self.criterion == "iae":
             cost = self.run(gains)[0].metrics.iae_mm_s
+        elif self.criterion == "final":
+            fe = self.run(gains)[0].metrics.final_errors_mm()[self.warmup:]
+            cost = float(np.mean(fe)) if fe.size else math.inf
         else:
             t, sp, x = self.samples(gains)
             source = self._source or self.scenario.source(self.seed)

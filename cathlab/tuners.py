@@ -178,13 +178,15 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
                 policy: Path | None = None, online: bool = False,
                 checkpoint: Path | None = None, fallback: bool = False,
                 progress: Callable[[int, int, float], object] | None = None,
-                identify: bool = False) -> Tuner:
+                identify: bool = False, rank: int | None = None) -> Tuner:
     """The tuner ``name`` set up for ``scenario``.
 
     ``drl`` runs ``policy``, by default :data:`SHIPPED_POLICY`; with ``identify`` it first
     identifies the scenario's loop (:func:`cathlab.autotune.identify_loop`: ZN's relay through
     the link, fitted on the scenario's own plant) and takes, while the loop crosses the network,
-    only the actions the model certifies (:mod:`tuner.loopmodel`). ``zn`` and ``optimal`` use a
+    only the actions the model certifies (:mod:`tuner.loopmodel`); with ``rank`` K as well, the
+    model picks at reset the set held for the run among the policy's K best (``DrlTuner``'s
+    ``rank``). ``zn`` and ``optimal`` use a
     saved gains file (``gains_file``, else the default ``tuned/<scenario>.<tuner>.json`` if
     present), else they tune now (``progress``: as :func:`tune`'s).
     """
@@ -193,6 +195,12 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
     if identify and (name != "drl" or gains_file is not None):
         raise ScenarioError(f"--identify applies to --tuner drl (without --gains); got tuner {name!r}"
                             + (" with --gains" if gains_file is not None else ""))
+    if rank is not None:
+        if isinstance(rank, bool) or not isinstance(rank, int) or not 1 <= rank <= 48:
+            raise ScenarioError(f"--rank {rank!r}: expected an integer in [1, 48] (the grid's sets)")
+        if not identify:
+            raise ScenarioError("--rank needs --identify (the identified loop ranks the policy's "
+                                "candidates)")
     if gains_file is not None:
         tname, gains = load_gains(gains_file)
         return TunedGains(tname, _checked(gains, scenario, gains_file))
@@ -217,6 +225,8 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
             except (AutotuneError, ValueError) as exc:
                 raise ScenarioError("--identify: " + " ".join(str(exc).split())) from None
             print(f"cathlab: {kw['model'].describe()}", file=sys.stderr)
+            if rank is not None:
+                kw["rank"] = rank
         if online and checkpoint is not None:
             kw.update(checkpoint_every=10, checkpoint_path=checkpoint)
         if fallback:  # a live tuner process: log and fall back to fixed gains, never garbage
@@ -227,6 +237,8 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
             return DrlTuner(policy, **kw)
         except PolicyError as exc:
             raise ScenarioError(str(exc)) from None
+        except ValueError as exc:  # an option the policy cannot take (--rank on a paper policy)
+            raise ScenarioError(f"--policy {policy}: {exc}") from None
     if name in ("zn", "optimal"):
         saved = default_gains_path(scenario, name)
         why = f"no {saved} yet"

@@ -11,7 +11,9 @@ Statistics are seed-level, as RL practice asks (Agarwal et al. 2021, the ``rliab
   with stratified-bootstrap CIs;
 * verdicts per family, from the training-seed level: a learned method meets the goal on a
   family when its IQM error is <= ZN's and <= 1.5 x the oracle's on every condition of it,
-  and is stable (max error < 2 mm) in every run;
+  and is stable (max error < 2 mm) in every run; the oracle there is the better (by IQM) of
+  ``oracle`` (DE on IAE) and ``oracle-final`` (DE on the scored final error, seeded with the
+  action grid) where the folder has both: the best fixed PID found;
 * performance profiles of the oracle-normalised score (fraction of runs above tau).
 
 Example:
@@ -40,7 +42,9 @@ from experiments.conditions import FAMILIES, FAMILY_OF
 #: The goal of issue 14: IQM <= ZN's and <= this many times the oracle's.
 ORACLE_FACTOR = 1.5
 #: The tuned (not learned) methods: one run per evaluation seed, training seed 0.
-FIXED = ("fixed", "zn", "fuzzy", "oracle", "oracle-nominal")
+FIXED = ("fixed", "zn", "fuzzy", "oracle", "oracle-final", "oracle-nominal")
+#: The per-condition best fixed PIDs a verdict takes the better of.
+ORACLES = ("oracle", "oracle-final")
 BOOTSTRAP_REPS = 2000
 
 
@@ -124,7 +128,7 @@ def verdicts(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]
     """Per learned (or any) method and family: whether the goal is met, with the figures."""
     by = _by(rows)
     out: dict[str, dict[str, dict[str, Any]]] = defaultdict(dict)
-    methods = sorted({r["method"] for r in rows} - {"zn", "oracle"})
+    methods = sorted({r["method"] for r in rows} - {"zn", *ORACLES})
     for method in methods:
         for fam, conds in FAMILIES.items():
             checks = []
@@ -134,13 +138,14 @@ def verdicts(rows: list[dict[str, Any]]) -> dict[str, dict[str, dict[str, Any]]]
                     continue
                 e = np.array([_f(r, "final_error_mm") for r in cells[method]])
                 zn = np.array([_f(r, "final_error_mm") for r in cells.get("zn", [])])
-                orc = np.array([_f(r, "final_error_mm") for r in cells.get("oracle", [])])
+                orcs = [iqm(a) for a in (np.array([_f(r, "final_error_mm") for r in cells.get(o, [])])
+                                         for o in ORACLES) if a.size]
                 stable = not any(map(_unstable, cells[method]))
                 m_iqm = iqm(e)
                 checks.append({
                     "condition": c, "iqm_mm": m_iqm,
                     "zn_mm": iqm(zn) if zn.size else math.nan,
-                    "oracle_mm": iqm(orc) if orc.size else math.nan, "stable": stable,
+                    "oracle_mm": min(orcs) if orcs else math.nan, "stable": stable,
                     "seeds": len({r["train_seed"] for r in cells[method]}),
                 })
             if not checks:
@@ -202,7 +207,7 @@ def _unstable_cell(method: str, runs: list[dict[str, Any]]) -> str:
 def table_md(rows: list[dict[str, Any]]) -> str:
     """The benchmark's markdown table (see the module docstring)."""
     by = _by(rows)
-    order = ["fixed", "fuzzy", "zn", "oracle", "oracle-nominal"]
+    order = ["fixed", "fuzzy", "zn", "oracle", "oracle-final", "oracle-nominal"]
     # the fixed methods in that order, then the learned ones by name: the same columns whatever
     # the order of the rows (or of a set's iteration)
     methods = sorted({r["method"] for r in rows},
@@ -215,8 +220,8 @@ def table_md(rows: list[dict[str, Any]]) -> str:
               "the training seeds with one / its training seeds.", "",
               *_condition_table(by, methods, _unstable_cell)]
     lines += ["", "Normalised scores per family: IQM [95 % CI] of ZN's error / the method's "
-              "(> 1 beats ZN) and of the oracle's error / the method's (1: the best fixed "
-              "PID), over the family's conditions x training seeds.", "",
+              "(> 1 beats ZN) and of the oracle's error / the method's (1: as good as the "
+              "IAE-tuned fixed PID), over the family's conditions x training seeds.", "",
               "| method | family | vs ZN | vs oracle |", "|---|---|---|---|"]
     vz, vo = normalised(rows, "zn"), normalised(rows, "oracle")
     for m in methods:
@@ -234,8 +239,9 @@ def table_md(rows: list[dict[str, Any]]) -> str:
             if any(cols):
                 lines.append(f"| {m} | {fam} | {cols[0]} | {cols[1]} |")
     v = verdicts(rows)
-    lines += ["", f"Verdicts: IQM <= ZN and <= {ORACLE_FACTOR:g} x oracle on every condition of "
-              "the family, every run stable.", "", "| method | family | verdict | worst |",
+    lines += ["", f"Verdicts: IQM <= ZN and <= {ORACLE_FACTOR:g} x the oracle on every condition "
+              "of the family (the better of oracle and oracle-final where both ran), every run "
+              "stable.", "", "| method | family | verdict | worst |",
               "|---|---|---|---|"]
     for m, fams in v.items():
         if m in ("fixed",):
@@ -335,7 +341,7 @@ def gain_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     def gains(r: dict[str, Any]) -> tuple[float, float, float]:
         return (_f(r, "kp"), _f(r, "ki"), _f(r, "kd"))
 
-    methods = [m for m in ("zn", "oracle") if any(r["method"] == m for r in rows)]
+    methods = [m for m in ("zn", *ORACLES) if any(r["method"] == m for r in rows)]
     methods += sorted({r["method"] for r in rows} - set(FIXED))
     out = []
     for m in methods:
@@ -363,9 +369,10 @@ def report_lines(folder: Path, rel: str) -> list[str]:
         rows = list(csv.DictReader(fh))
     lines = [f"## Adaptive DRL-PID benchmark ({rel})", "",
              "Recomputed from its results.csv. Per family: IQM error <= re-autotuned ZN and <= "
-             f"{ORACLE_FACTOR:g} x the per-condition oracle on every condition, every run stable "
-             "(max error < 2 mm).", "", "| method | family | verdict | conditions (IQM mm vs ZN, "
-             "oracle) |", "|---|---|---|---|"]
+             f"{ORACLE_FACTOR:g} x the per-condition oracle on every condition (the better of "
+             "oracle and oracle-final where both ran), every run stable (max error < 2 mm).", "",
+             "| method | family | verdict | conditions (IQM mm vs ZN, oracle) |",
+             "|---|---|---|---|"]
     for m, fams in verdicts(rows).items():
         if m in FIXED and m != "oracle-nominal":  # the non-adaptive bar is judged too
             continue
@@ -381,7 +388,7 @@ def report_lines(folder: Path, rel: str) -> list[str]:
               "|---|---|---|---|---|---|---|"]
     learned = sorted({r["method"] for r in rows} - set(FIXED))
     for m in learned:
-        for against in ("zn", "fuzzy", "oracle", "oracle-nominal"):
+        for against in ("zn", "fuzzy", "oracle", "oracle-final", "oracle-nominal"):
             pr = paired(rows, m, against)
             if pr:
                 lines.append(f"| {m} | {against} | {pr['pairs']} | {pr['geo_ratio']:.3f} | "

@@ -16,6 +16,13 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   scaled to the setpoint range (:func:`cathlab.tuners.fuzzy_for`);
 * ``oracle``: the best fixed PID per condition, by differential evolution on a held-out seed,
   from a population that holds ZN's gains;
+* ``oracle-final``: the best fixed PID per condition by the benchmark's own score: differential
+  evolution, with the same budget and seed, on the mean final error of the windows after
+  ``warmup`` (``oracle`` minimises IAE), from a population that holds the better of ZN's gains
+  and the best of the action grid's 48 gain sets (:data:`tuner.actions.GRID`) on that score.
+  Why: the IAE oracle is not the best fixed PID as scored: at its own tuning seed one grid set,
+  (3, 0.3, 3), has 0.00018 mm on nominal against its 0.00060, and (0.8, 0.3, 0.8) 0.00053 on
+  motor lag x2 against its 0.0017. The verdicts judge a method against the better of the two;
 * ``oracle-nominal``: the nominal condition's oracle gains, held fixed on every condition: the
   best non-adaptive PID tuned once, the bar an adaptive tuner must clear to show that it
   adapts (where it matches each condition's own oracle, there was nothing to adapt to);
@@ -51,6 +58,10 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   force under it (preset ``adaptive-loop-cap-in-force``), stopped after its teacher;
   ``drl-loop-cap-ident-only``: drl-loop-cap-only's policy files deployed with the live loop
   identified by ZN's relay experiment (:data:`IDENTIFIED_METHODS`, :mod:`tuner.loopmodel`);
+  ``drl-loop-cap-ident-rank-only``: those, the model also choosing at reset, on either side of
+  the network, the set held for the run among the policy's 4 best allowed grid sets (the one
+  whose step it tracks best in a tuning period); ``drl-loop-cap-ident-rank48-only``: the same
+  among all 48 (the model alone: the policy only masks);
   ``drl-paper``: the paper's agent),
   evaluated as deployed (the live tuner in the tuner node).
 
@@ -84,7 +95,9 @@ from experiments.store import CsvStore
 #: Unstable: the loop's error left 2 mm somewhere in the run.
 UNSTABLE_MM = 2.0
 ORACLE_SEED = 1000
-FIXED_METHODS = ("fixed", "zn", "fuzzy", "oracle", "oracle-nominal")
+FIXED_METHODS = ("fixed", "zn", "fuzzy", "oracle", "oracle-final", "oracle-nominal")
+#: The methods whose gains are tuned per condition (``OUT/tuned.csv``)
+TUNED_METHODS = ("zn", "oracle", "oracle-final")
 #: method -> the (condition, tuned method) whose gains it runs with on every condition
 TUNED_ON = {"oracle-nominal": ("nominal", "oracle")}
 RESULT_FIELDS = ("condition", "family", "method", "train_seed", "eval_seed", "final_error_mm",
@@ -94,7 +107,12 @@ TUNED_FIELDS = ("condition", "method", "key", "kp", "ki", "kd")
 #: condition (the same one, at :data:`ORACLE_SEED`) fits a :class:`tuner.loopmodel.LoopModel` on
 #: the base scenario's nominal plant, and the tuner takes only actions it certifies while the
 #: loop crosses the network
-IDENTIFIED_METHODS = ("drl-loop-cap-ident-only",)
+IDENTIFIED_METHODS = ("drl-loop-cap-ident-only", "drl-loop-cap-ident-rank-only",
+                      "drl-loop-cap-ident-rank48-only")
+#: Identified methods whose model also picks, at reset, the gain set held for the run among the
+#: policy's best K allowed ``set`` actions (:class:`tuner.drl.DrlTuner`'s ``rank``); 48 is the
+#: whole grid, so the policy only masks
+RANK_OF = {"drl-loop-cap-ident-rank-only": 4, "drl-loop-cap-ident-rank48-only": 48}
 
 
 @dataclass(frozen=True)
@@ -135,6 +153,12 @@ SUITES: dict[str, Suite] = {
     #: that checked the identified loop's certificates while it was built): two ``loops-fresh3``
     #: traces led to identifying the live loop (``drl-loop-cap-ident-only``), judged here
     "loops-fresh4": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_085, 10_105))),
+    #: every condition of ``full`` but the flexible catheter, on 5 evaluation seeds disjoint from
+    #: every suite above: the identified model's pick among the policy's candidates
+    #: (``drl-loop-cap-ident-rank-only``) and among all the grid's sets
+    #: (``drl-loop-cap-ident-rank48-only``), built on the oracle's tuning seed, judged here
+    "full-fresh": Suite(tuple(c for c in FAMILY_OF if c != "flexible"),
+                        eval_seeds=tuple(range(10_105, 10_110))),
 }
 
 
@@ -186,7 +210,7 @@ def run_task(task: Task) -> dict[str, Any]:
 
         torch.set_num_threads(1)
         model = identified_model(task, s) if task.method in IDENTIFIED_METHODS else None
-        tuner = DrlTuner(task.policy, model=model)
+        tuner = DrlTuner(task.policy, model=model, rank=RANK_OF.get(task.method))
     else:
         g = Gains(*task.gains) if task.gains is not None else s.controller.axial
         tuner = TunedGains(task.method, {"axial": g, "rotation": s.controller.rotation})
@@ -222,10 +246,12 @@ def identified_model(task: Task, s: Any) -> Any:
 
 
 def tune_task(job: tuple[dict, str | None, str, str, int, Suite]) -> dict[str, Any]:
-    """ZN or the oracle for one condition (a worker's job)."""
+    """ZN or an oracle for one condition (a worker's job)."""
     from cathlab.autotune import autotune_zn
     from cathlab.objective import PidObjective
     from cathlab.tuners import tuning_key
+    from slave import Gains
+    from tuner.actions import GRID
     from tuner.optimal import optimize_pid
 
     data, base_dir, cond, method, setpoints, suite = job
@@ -234,10 +260,15 @@ def tune_task(job: tuple[dict, str | None, str, str, int, Suite]) -> dict[str, A
     if method == "zn":
         g = zn
     else:  # the search starts from a population holding ZN's gains (clipped into the bounds)
-        obj = PidObjective.from_scenario(s, seed=ORACLE_SEED)
+        x0 = s.tuner.bounds.clip(zn)
+        if method == "oracle-final":  # ... or the best grid set, if better on the same score
+            obj = PidObjective.from_scenario(s, seed=ORACLE_SEED, criterion="final",
+                                             warmup=suite.warmup)
+            x0 = min([x0, *(s.tuner.bounds.clip(Gains(*c)) for c in GRID)], key=obj.evaluate)
+        else:
+            obj = PidObjective.from_scenario(s, seed=ORACLE_SEED)
         g = optimize_pid(obj, bounds=s.tuner.bounds, maxiter=suite.oracle_maxiter,
-                         popsize=suite.oracle_popsize, seed=ORACLE_SEED,
-                         x0=s.tuner.bounds.clip(zn)).gains
+                         popsize=suite.oracle_popsize, seed=ORACLE_SEED, x0=x0).gains
     g = s.controller.gain_bounds.clip(g)
     return {"condition": cond, "method": method, "key": tuning_key(s, method),
             "kp": g.kp, "ki": g.ki, "kd": g.kd}
@@ -286,7 +317,7 @@ class Benchmark:
         data = self.base.to_data(resolved=True)
         bd = str(self.base.base_dir) if self.base.base_dir else None
         store = CsvStore(self.out / "tuned.csv", TUNED_FIELDS, key=("condition", "method"))
-        want = [(c, m) for c in self.suite.conditions for m in ("zn", "oracle")
+        want = [(c, m) for c in self.suite.conditions for m in TUNED_METHODS
                 if m in self.methods or (m == "zn" and "fuzzy" in self.methods)]
         want += [cm for m, cm in TUNED_ON.items() if m in self.methods and cm not in want]
         todo = []
@@ -400,6 +431,8 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-loop-cap-twin-only": "adaptive-loop-cap-twin-only",
                    "drl-loop-cap-in-force-only": "adaptive-loop-cap-in-force-only",
                    "drl-loop-cap-ident-only": "adaptive-loop-cap-only",
+                   "drl-loop-cap-ident-rank-only": "adaptive-loop-cap-only",
+                   "drl-loop-cap-ident-rank48-only": "adaptive-loop-cap-only",
                    "drl-paper": "paper"}
 
 

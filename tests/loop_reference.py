@@ -39,3 +39,22 @@ def loop_ss(model: LoopModel, gains: tuple[float, float, float]) -> ct.StateSpac
 def python_control_unstable(model: LoopModel, gains: tuple[float, float, float]) -> int:
     closed = ct.feedback(loop_ss(model, gains), 1)
     return int(np.sum(np.abs(np.linalg.eigvals(closed.A)) >= 1.0))
+
+
+def python_control_step_error(model: LoopModel, gains: tuple[float, float, float],
+                              hold_s: float) -> float:
+    """``|1 - y|`` ``hold_s`` after a unit setpoint step, by python-control's simulation of the
+    state-space loop, the derivative on the measurement: y / r = P C_pi / (1 + P (C_pi + C_d))."""
+    kp, ki, kd = gains
+    dt = model.dt
+    a = dt / (model.d_filter_tau + dt)
+    z = ct.tf([1.0, 0.0], [1.0], dt)
+    c_pi = ct.ss(kp + ki * dt * z / (z - 1))
+    c_d = ct.ss(model.d_scale * kd * (a / dt) * (z - 1) / (z - (1 - a)))
+    num, den = _plant_z(model.nominal, dt)
+    plant = model.gain * ct.ss(ct.tf(list(num), list(den), dt)) * delay_ss(model.dead_samples, dt)
+    closed = ct.feedback(plant, c_pi + c_d) * c_pi
+    k = max(1, int(round(hold_s / dt)))
+    t = np.arange(k + 1) * dt
+    y = ct.forced_response(closed, t, np.ones(k + 1)).outputs
+    return abs(1.0 - float(np.squeeze(y)[k]))

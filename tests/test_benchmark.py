@@ -202,14 +202,14 @@ def test_small_suite_end_to_end_is_resumable(tmp_path: Path):
     with (out / "results.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     methods = {r["method"] for r in rows}
-    assert methods == {"fixed", "zn", "fuzzy", "oracle", "oracle-nominal", "drl"}
+    assert methods == {"fixed", "zn", "fuzzy", "oracle", "oracle-final", "oracle-nominal", "drl"}
     assert {r["condition"] for r in rows} == {"nominal", "mass_x2", "loop_50"}
     assert all(math.isfinite(float(r["final_error_mm"])) for r in rows)
     with (out / "tuned.csv").open() as fh:  # a row's gains are the ones its method ran with
         tuned = {(t["condition"], t["method"]): tuple(float(t[k]) for k in ("kp", "ki", "kd"))
                  for t in csv.DictReader(fh)}
     for r in rows:
-        if r["method"] in ("zn", "oracle"):
+        if r["method"] in ("zn", "oracle", "oracle-final"):
             got = tuple(float(r[k]) for k in ("kp", "ki", "kd"))
             assert got == pytest.approx(tuned[r["condition"], r["method"]], rel=1e-9), r
         if r["method"] == "oracle-nominal":  # the nominal oracle's gains, on every condition
@@ -224,7 +224,8 @@ def test_small_suite_end_to_end_is_resumable(tmp_path: Path):
     assert cathlab_main([*args, "--methods", "fixed"]) == 0
     meta = json.loads((out / "meta.json").read_text())
     assert meta["policies"]["drl"] == [[0, str(pol / "adaptive-s0.pt")]]
-    assert set(meta["methods"]) == {"fixed", "zn", "fuzzy", "oracle", "oracle-nominal"}
+    assert set(meta["methods"]) == {"fixed", "zn", "fuzzy", "oracle", "oracle-final",
+                                    "oracle-nominal"}
     assert meta["runs_this_invocation"] == 0
 
 
@@ -296,3 +297,28 @@ def test_policy_prefixes_that_share_a_start_find_only_their_own_files(tmp_path: 
         found = find_policies(tmp_path, prefix)
         assert [(s, Path(p).name) for s, p in found] == [
             (0, f"{prefix}-s0.pt"), (3, f"{prefix}-s3.pt")], method
+
+
+def test_the_final_error_oracle_is_no_worse_than_zn_or_any_grid_set_on_its_own_score(monkeypatch):
+    """oracle-final's search starts from the better of ZN and the action grid's sets on the
+    benchmark's score (at its tuning seed), so it never ends worse than any of them (a grid of
+    four sets here, to keep the test short; (0.8, 0.3, 0.8) is the best of them on motor lag
+    x2)."""
+    import tuner.actions
+    from cathlab.objective import PidObjective
+    from cathlab.scenario import load_scenario, resolve_scenario
+    from experiments.benchmark import ORACLE_SEED, SUITES, _scenario, tune_task
+    from slave import Gains
+
+    grid = ((0.2, 0.05, 0.2), (0.8, 0.3, 0.8), (3.0, 1.5, 10.0), (10.0, 0.05, 0.2))
+    monkeypatch.setattr(tuner.actions, "GRID", grid)
+    suite = SUITES["small"]
+    data = load_scenario(resolve_scenario("adaptive")).to_data(resolved=True)
+    row = tune_task((data, None, "tau_x2", "oracle-final", suite.setpoints, suite))
+    s = _scenario(data, None, "tau_x2", suite.setpoints)
+    obj = PidObjective.from_scenario(s, seed=ORACLE_SEED, criterion="final", warmup=suite.warmup)
+    got = obj.evaluate(Gains(row["kp"], row["ki"], row["kd"]))
+    best_grid = min(obj.evaluate(Gains(*g)) for g in grid)
+    zn = tune_task((data, None, "tau_x2", "zn", suite.setpoints, suite))
+    assert got <= min(best_grid, obj.evaluate(Gains(zn["kp"], zn["ki"], zn["kd"]))) + 1e-15, \
+        (got, best_grid)

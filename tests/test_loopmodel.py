@@ -10,7 +10,7 @@ from pathlib import Path
 import control as ct
 import numpy as np
 import pytest
-from loop_reference import python_control_unstable
+from loop_reference import python_control_step_error, python_control_unstable
 
 from sim import AxisParams
 from tuner.actions import GRID
@@ -46,6 +46,23 @@ def test_the_unstable_root_count_matches_python_control_on_every_grid_set(n):
         doubled = (2 * g[0], 2 * g[1], 2 * g[2])
         assert scaled[i] == python_control_unstable(model, doubled), (n, g, "x2")
     assert 0 < int(np.sum(counts == 0)) < len(GRID)  # both kinds are in the check
+
+
+@pytest.mark.parametrize("n", [0, 7, 205])
+def test_the_step_error_matches_python_control_s_simulation_of_the_loop(n):
+    """The model's |1 - y| a tuning period after a unit step equals python-control's forced
+    response of the same loop (state space, the derivative on the measurement) on the grid's
+    stable sets, to 1e-8; an unstable set is inf."""
+    model = LoopModel(NOMINAL, n, 0.9)
+    err = model.step_errors(GRID, hold_s=1.0)
+    stable = model.unstable_roots(GRID) == 0
+    assert (np.isinf(err) == ~stable).all()
+    for i in np.flatnonzero(stable)[::3]:
+        assert err[i] == pytest.approx(python_control_step_error(model, GRID[i], 1.0), abs=1e-8), \
+            (n, GRID[i])
+    assert 0 < stable.sum() < len(GRID)
+    with pytest.raises(ValueError, match=r"hold_s = 0: expected a finite value > 0 s"):
+        model.step_errors(GRID, hold_s=0)
 
 
 def test_certified_means_stable_with_the_gain_margin_too():
@@ -182,6 +199,47 @@ def test_a_model_that_certifies_nothing_leaves_the_policys_own_mask():
     plain.loop = True
     plain.reset({"axial": Gains(1.2, 1.0, 0.01)})
     assert (t.state.mask() == plain.state.mask()).all()
+
+
+def test_rank_holds_the_model_s_best_of_the_policy_s_best_sets_from_reset():
+    """rank=K: at reset the tuner commands, of the policy's K best allowed grid sets, the one
+    whose step the model tracks best, and holds it whatever the windows show; with the model
+    holding none of them stable the policy acts as without rank."""
+    from slave import Gains
+    from tuner.base import TuningObservation
+    from tuner.drl import DrlTuner
+
+    model = LoopModel(NOMINAL, 42, 0.86)  # the motor-lag x2 plant's fit (README)
+    start = {"axial": Gains(1.2, 1.0, 0.01)}
+    t = DrlTuner(CAP_POLICY, model=model, rank=4)
+    first = t.reset(start)["axial"]
+    assert len(t.ranked) == 4
+    errs = [e for _, _, e in t.ranked]
+    assert first == t.ranked[int(np.argmin(errs))][1] and t.held is not None
+    plain = DrlTuner(CAP_POLICY).reset(start)["axial"]
+    assert plain == t.ranked[0][1] and first != plain  # the policy's own first pick differs
+    rng = np.random.default_rng(0)
+    for k in range(6):
+        obs = TuningObservation(t=float(k + 1), setpoint_mm=0.1 * (k % 2),
+                                errors_mm=rng.normal(0.0, 0.05, 1000), gains={"axial": first})
+        assert t.update(obs) is None
+    hopeless = LoopModel(NOMINAL, 2000, 50.0)
+    t = DrlTuner(CAP_POLICY, model=hopeless, rank=4)
+    assert t.reset(start)["axial"] == plain and t.held is None
+
+
+@pytest.mark.parametrize("kwargs, what", [
+    ({"rank": 4}, "rank needs model"),
+    ({"rank": 0, "model": LoopModel(NOMINAL, 2, 1.0)}, "rank = 0: expected an integer >= 1"),
+    ({"rank": 4, "model": LoopModel(NOMINAL, 2, 1.0), "online": True}, "rank does not apply"),
+])
+def test_rank_refuses_what_it_cannot_do(kwargs, what):
+    from tuner.drl import DrlTuner
+
+    with pytest.raises(ValueError, match=what):
+        DrlTuner(CAP_POLICY, **kwargs)
+    with pytest.raises(ValueError, match="needs a policy with the 'grid' action set"):
+        DrlTuner(ROOT / "policies" / "paper-drl.pt", model=LoopModel(NOMINAL, 2, 1.0), rank=4)
 
 
 def test_a_model_of_the_wrong_type_is_refused():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import pickle
 
 import numpy as np
@@ -84,6 +85,21 @@ def test_itae_weights_time_since_each_setpoint_change():
     assert itae.evaluate(g) == pytest.approx((since * e).sum() * dt, rel=1e-9)
 
 
+def test_final_criterion_is_the_mean_final_error_after_the_warmup_windows():
+    """The benchmark's score: the run's per-window final errors (mm), the first ``warmup``
+    left out; none left is an infinite cost, not a NaN."""
+    src = {"kind": "step", "levels_mm": [0.1, 0.05, 0.08], "hold_s": 0.5}
+    ctl = ControllerConfig()
+    g = Gains(0.8, 0.5, 0.5)
+    fe = PidObjective(PlantParams(), ctl, src).run(g)[0].metrics.final_errors_mm()
+    assert fe.size == 3 and np.all(fe > 0)
+    for warmup in (0, 1, 2):
+        obj = PidObjective(PlantParams(), ctl, src, criterion="final", warmup=warmup)
+        assert obj.evaluate(g) == pytest.approx(float(np.mean(fe[warmup:])), rel=1e-12)
+    assert PidObjective(PlantParams(), ctl, src, criterion="final", warmup=3).evaluate(g) \
+        == math.inf
+
+
 def test_tuner_holds_given_gains_and_is_registered():
     t = make_tuner("optimal", gains=Gains(0.9, 0.3, 0.7))
     assert isinstance(t, OptimalTuner) and t.name == "optimal"
@@ -146,7 +162,9 @@ def test_unknown_keywords_are_rejected(objective):
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"criterion": "ise"}, r"criterion = 'ise': expected one of iae, itae"),
+    ({"criterion": "ise"}, r"criterion = 'ise': expected one of iae, itae, final"),
+    ({"warmup": -1}, r"warmup = -1: expected an integer in \[0, "),
+    ({"warmup": True}, r"warmup = True: expected an integer"),
     ({"publish_hz": 0.0}, r"publish_hz = 0.0"),
     ({"duration_s": 0.0}, r"duration_s = 0.0: expected a finite time > 0 s"),
     ({"seed": 1.5}, r"seed = 1.5"),

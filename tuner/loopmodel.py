@@ -180,6 +180,51 @@ class LoopModel:
             ok &= self.unstable_roots(gains, self.gain_margin) == 0
         return ok
 
+    def step_errors(self, gains: Sequence[Sequence[float]] | np.ndarray,
+                    hold_s: float = 1.0) -> np.ndarray:
+        """The model's tracking error ``|1 - y|`` ``hold_s`` after a unit setpoint step from
+        rest, per gain set (rows): how far from a held setpoint each set leaves this loop when
+        the next one comes (``inf`` where the closed loop is not stable at x1). Simulated in
+        state space (the nominal plant ZOH at ``dt``, the delay as a shift register), all sets at
+        once; the PID is :class:`slave.Pid`'s law unsaturated: the integral updated before the
+        output, the filtered derivative on the measurement (no setpoint kick)."""
+        from scipy.signal import cont2discrete
+
+        g = np.asarray(gains, dtype=np.float64).reshape(-1, 3)
+        hold = _finite_positive("hold_s", hold_s, " s")
+        k = max(1, int(round(hold / self.dt)))
+        ax = self.nominal
+        a_c = np.array([[0.0, 1.0, 0.0],
+                        [-ax.stiffness / ax.mass, -ax.damping / ax.mass, 1.0 / ax.mass],
+                        [0.0, 0.0, -1.0 / ax.motor_tau]])
+        b_c = np.array([[0.0], [0.0], [1.0 / ax.motor_tau]])
+        c_mm = np.array([[1000.0, 0.0, 0.0]])
+        a_d, b_d, *_ = cont2discrete((a_c, b_c, c_mm, np.zeros((1, 1))), self.dt, method="zoh")
+        kp, ki, kd = g.T
+        alpha = self.dt / (self.d_filter_tau + self.dt)
+        x = np.zeros((3, len(g)))
+        d = np.zeros(len(g))
+        integ = np.zeros(len(g))
+        y_prev = np.zeros(len(g))
+        # the command reaches the plant dead_samples + 1 samples later (the sample delay and the
+        # dead time): a ring one longer, written at i and read where i + 1 will be written
+        lag = self.dead_samples + 2
+        ring = np.zeros((lag, len(g)))
+        y = y_prev
+        for i in range(k + 1):
+            y = c_mm[0] @ x
+            if i == k:
+                break
+            d = d + alpha * (-(y - y_prev) / self.dt - d)
+            y_prev = y
+            e = 1.0 - y
+            integ = integ + ki * e * self.dt
+            ring[i % lag] = kp * e + self.d_scale * kd * d + integ
+            x = a_d @ x + b_d * (self.gain * ring[(i + 1) % lag])
+        out = np.abs(1.0 - y)
+        out[self.unstable_roots(g) > 0] = math.inf
+        return out
+
     @property
     def order(self) -> int:
         """The closed loop's order (the characteristic polynomial's degree)."""

@@ -37,8 +37,9 @@ from scipy.optimize import differential_evolution
 from slave import ControllerConfig, GainBounds, Gains
 from tuner.base import Tuner
 
-#: Cost functions of the axial error.
-CRITERIA = ("iae", "itae")
+#: Cost functions of the axial error: IAE, ITAE (time weighted from each setpoint's start), and
+#: ``final``: the mean final error of the windows after the first ``warmup`` (the benchmark's score).
+CRITERIA = ("iae", "itae", "final")
 
 #: The paper's tuning bounds.
 PAPER_BOUNDS = GainBounds(0.01, 1.0)

@@ -72,7 +72,8 @@ def tuner_for(args: argparse.Namespace, scenario: Scenario, *, quiet: bool = Fal
     with search_bar(show_progress(quiet=quiet), f"tuning {scenario.name} (optimal)") as progress:
         return build_tuner(scenario.tuner.name, scenario, gains_file=getattr(args, "gains", None),
                            policy=getattr(args, "policy", None), progress=progress,
-                           identify=getattr(args, "identify", False))
+                           identify=getattr(args, "identify", False),
+                           rank=getattr(args, "rank", None))
 
 
 def show_progress(*, quiet: bool = False) -> bool:

@@ -170,7 +170,8 @@ def run_recording_plot(mod: ModuleType, options: dict[str, Any]) -> int:
 
 def add_benchmark(p: argparse.ArgumentParser) -> None:
     p.add_argument("--suite", choices=("small", "full", "nominal", "loops", "loops-fresh",
-                                        "loops-fresh2", "loops-fresh3", "loops-fresh4"),
+                                        "loops-fresh2", "loops-fresh3", "loops-fresh4",
+                                        "full-fresh"),
                    help="condition suite (experiments/benchmark.py SUITES; default full)")
     p.add_argument("--out", type=Path, help="output folder (default results/benchmark)")
     p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
@@ -197,17 +198,22 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "adaptive-loop-cap-twin-only-s<k>.pt (drl-loop-cap-twin-only), "
                    "adaptive-loop-cap-in-force-only-s<k>.pt (drl-loop-cap-in-force-only), "
                    "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-ident-only) again (the loop "
-                   "identified by ZN's relay first) and "
+                   "identified by ZN's relay first), "
+                   "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-ident-rank-only) again (the "
+                   "model picks among the policy's 4 best sets), "
+                   "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-ident-rank48-only) again (the "
+                   "model picks among all 48) and "
                    "paper-s<k>.pt (drl-paper) (when "
                    "omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
-                   help="comma-separated subset of fixed,zn,fuzzy,oracle,oracle-nominal,drl,"
+                   help="comma-separated subset of fixed,zn,fuzzy,oracle,oracle-final,oracle-nominal,drl,"
                    "drl-final,drl-15k,drl-teacher,drl-teacher-only,drl-dagger-only,drl-robust-only,"
                    "drl-shield-free-only,drl-perturbed-only,drl-shield-free-32-only,"
                    "drl-shield-free-dagger-only,drl-loop-flag-only,drl-tracking-dagger-only,"
                    "drl-loop-flag-23-only,drl-gentlest-only,drl-loop-stratified-only,drl-loop-cap-only,"
                    "drl-loop-cap-150-only,drl-loop-cap-twin-only,"
-                   "drl-loop-cap-in-force-only,drl-loop-cap-ident-only,drl-paper "
+                   "drl-loop-cap-in-force-only,drl-loop-cap-ident-only,drl-loop-cap-ident-rank-only,"
+                   "drl-loop-cap-ident-rank48-only,drl-paper "
                    "(default: all)")
     p.add_argument("--conditions", type=_csv, metavar="C[,C]",
                    help="a subset of the suite's conditions (default: the whole suite)")

@@ -258,6 +258,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--identify", action="store_true",
                    help="--tuner drl: identify the loop first (ZN's relay through the link) and, "
                    "while it crosses the network, take only gains the model holds stable")
+    r.add_argument("--rank", type=int, metavar="K",
+                   help="with --identify: the model picks, before the first setpoint, the gain set "
+                   "held for the run among the policy's K best (1-48; 48: the whole grid)")
     r.add_argument("--seed", type=SEED, help="seed (overrides the scenario's)")
     r.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     r.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")

@@ -23,6 +23,16 @@ experiment) restricts the actions, while the loop crosses the network (the node'
 flag), to those whose gains the model certifies stable, whenever it certifies one; with none
 certified, or the PID on the slave, the policy's own mask (and loop-delay cap) applies.
 
+``rank=K`` (with ``model``, a policy with the ``grid`` action set) lets the model choose among
+the policy's candidates, on either side of the network: at reset it takes the K absolute gain
+sets (``set`` actions) with the largest Q-values among the allowed ones, commands the one whose
+step the model tracks best (:meth:`LoopModel.step_errors` over one tuning period, a held
+setpoint in the paper's protocol) and holds it for the run; the policy no longer acts. If the
+model holds none of them stable, the policy acts as without ``rank``. Why at reset: the slave's
+PID changes gains bumplessly, its integral absorbing the jump of the P and D terms, so a change
+while a step is tracked leaves an offset that decays at ki / kp, seconds to minutes here; at
+rest, before the first setpoint, a change costs nothing. Not with ``online``.
+
 A missing, corrupt or incompatible policy raises :class:`~tuner.drl.errors.PolicyError` at
 construction. :meth:`DrlTuner.or_fallback` logs that error and returns a fixed-gain tuner
 instead, so a bad file never reaches the drive as garbage gains.
@@ -47,6 +57,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from slave import Gains
+from tuner.actions import SET
 from tuner.base import FixedTuner, Tuner, TuningObservation
 from tuner.drl.errors import PolicyError
 from tuner.shield import Shield, ShieldConfig
@@ -95,6 +106,7 @@ class DrlTuner(Tuner):
         checkpoint_path: str | Path | None = None,
         seed: int | None = None,
         model: LoopModel | None = None,
+        rank: int | None = None,
     ) -> None:
         from tuner.drl.policy import Policy, load_policy
         from tuner.loopmodel import LoopModel
@@ -119,8 +131,24 @@ class DrlTuner(Tuner):
                                  "otherwise)")
         if model is not None and not isinstance(model, LoopModel):
             raise TypeError(f"model = {model!r}: expected a tuner.loopmodel.LoopModel or None")
+        if rank is not None:
+            if isinstance(rank, bool) or not isinstance(rank, int) or rank < 1:
+                raise ValueError(f"rank = {rank!r}: expected an integer >= 1 or None")
+            if model is None:
+                raise ValueError("rank needs model (the identified loop ranks the candidates)")
+            if online:
+                raise ValueError("rank does not apply with online=True (it holds its pick)")
+            if not any(j == SET for j, _ in self.policy.bounding.table):
+                raise ValueError(f"rank = {rank}: needs a policy with the 'grid' action set "
+                                 f"(absolute gain sets); this one has {self.policy.spec.actions!r}")
         #: The identified loop (module docstring), used while :attr:`loop` is on.
         self.model = model
+        #: How many of the policy's candidates the model ranks (module docstring), or ``None``.
+        self.rank = rank
+        #: This run's ranked candidates ``[(action, gains, model step error), ...]`` (best Q
+        #: first) and the action held, ``None`` when the policy acts.
+        self.ranked: list[tuple[int, Gains, float]] = []
+        self.held: int | None = None
         self.spec = self.policy.spec
         self.period_s = self.spec.period_s
         self.online = bool(online)
@@ -165,7 +193,10 @@ class DrlTuner(Tuner):
         self.state.begin(self.spec.start_observation(start, loop=self.loop), start)
         self.state.model = self.model if self.loop else None
         self._prev = None
-        new = self._choose_and_command()
+        self.ranked, self.held = [], None
+        new = self._rank_and_hold() if self.rank is not None else None
+        if new is None:
+            new = self._choose_and_command()
         return {**gains, "axial": new}
 
     def update(self, obs: TuningObservation) -> dict[str, Gains] | None:
@@ -180,6 +211,8 @@ class DrlTuner(Tuner):
         self.state.push(feats)
         # one stack and mask per window: the transition's next state is the one acted on (the
         # mask is the costly part with an identified loop)
+        if self.held is not None:  # the model's pick: held for the run
+            return None
         stack, mask = self.state.stack(), self.state.mask()
         if self.agent is not None and self._prev is not None:
             reward, unstable = self.spec.reward(errors)
@@ -194,6 +227,27 @@ class DrlTuner(Tuner):
         self.state.log_gains = self.state.bounding.start(gains)
 
     # -- helpers -------------------------------------------------------------------------------
+    def _rank_and_hold(self) -> Gains | None:
+        """The model's pick among the policy's best ``rank`` sets (module docstring), commanded,
+        or ``None`` if the model holds none of them stable."""
+        stack, mask = self.state.stack(), self.state.mask()
+        q = self.policy.q_values(stack)
+        table = self.policy.bounding.table
+        sets = [int(a) for a in np.argsort(-q, kind="stable") if mask[a] and table[a][0] == SET]
+        sets = sets[:self.rank]
+        if not sets:
+            return None
+        gains = [self.state.bounding.gains(self.state.bounding.apply(self.state.log_gains, a))
+                 for a in sets]
+        err = self.model.step_errors([g.as_tuple() for g in gains], hold_s=self.period_s)
+        self.ranked = [(a, g, float(e)) for a, g, e in zip(sets, gains, err, strict=True)]
+        best = int(np.argmin(err))  # the first (best Q) of equals
+        if not np.isfinite(err[best]):
+            return None
+        self.held = sets[best]
+        self.last_action = self.held
+        return self.state.command(self.held)
+
     def _choose_and_command(self, stack: np.ndarray | None = None,
                             mask: np.ndarray | None = None) -> Gains:
         if stack is None or mask is None:
