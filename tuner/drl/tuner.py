@@ -209,10 +209,10 @@ class DrlTuner(Tuner):
         self.windows += 1
         before = self.state.gains
         self.state.push(feats)
-        # one stack and mask per window: the transition's next state is the one acted on (the
-        # mask is the costly part with an identified loop)
         if self.held is not None:  # the model's pick: held for the run
             return None
+        # one stack and mask per window: the transition's next state is the one acted on (the
+        # mask is the costly part with an identified loop)
         stack, mask = self.state.stack(), self.state.mask()
         if self.agent is not None and self._prev is not None:
             reward, unstable = self.spec.reward(errors)
