@@ -196,8 +196,11 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
         raise ScenarioError(f"--identify applies to --tuner drl (without --gains); got tuner {name!r}"
                             + (" with --gains" if gains_file is not None else ""))
     if rank is not None:
-        if isinstance(rank, bool) or not isinstance(rank, int) or not 1 <= rank <= 48:
-            raise ScenarioError(f"--rank {rank!r}: expected an integer in [1, 48] (the grid's sets)")
+        from tuner.actions import GRID
+
+        if isinstance(rank, bool) or not isinstance(rank, int) or not 1 <= rank <= len(GRID):
+            raise ScenarioError(f"--rank {rank!r}: expected an integer in [1, {len(GRID)}] (the "
+                                "grid's sets)")
         if not identify:
             raise ScenarioError("--rank needs --identify (the identified loop ranks the policy's "
                                 "candidates)")

@@ -185,30 +185,26 @@ class LoopModel:
         """The model's tracking error ``|1 - y|`` ``hold_s`` after a unit setpoint step from
         rest, per gain set (rows): how far from a held setpoint each set leaves this loop when
         the next one comes (``inf`` where the closed loop is not stable at x1). Simulated in
-        state space (the nominal plant ZOH at ``dt``, the delay as a shift register), all sets at
-        once; the PID is :class:`slave.Pid`'s law unsaturated: the integral updated before the
-        output, the filtered derivative on the measurement (no setpoint kick)."""
-        from scipy.signal import cont2discrete
+        state space (the certificate's plant: nominal, ZOH at ``dt``, with its sample delay; the
+        dead time as a shift register), all sets at once; the PID is :class:`slave.Pid`'s law
+        unsaturated: the integral updated before the output, the filtered derivative on the
+        measurement (no setpoint kick)."""
+        from scipy.signal import tf2ss
 
         g = np.asarray(gains, dtype=np.float64).reshape(-1, 3)
         hold = _finite_positive("hold_s", hold_s, " s")
         k = max(1, int(round(hold / self.dt)))
-        ax = self.nominal
-        a_c = np.array([[0.0, 1.0, 0.0],
-                        [-ax.stiffness / ax.mass, -ax.damping / ax.mass, 1.0 / ax.mass],
-                        [0.0, 0.0, -1.0 / ax.motor_tau]])
-        b_c = np.array([[0.0], [0.0], [1.0 / ax.motor_tau]])
-        c_mm = np.array([[1000.0, 0.0, 0.0]])
-        a_d, b_d, *_ = cont2discrete((a_c, b_c, c_mm, np.zeros((1, 1))), self.dt, method="zoh")
+        # the same plant the certificate counts on (with its sample delay), in state space
+        a_d, b_d, c_mm, _ = tf2ss(*_plant_z(self.nominal, self.dt))
         kp, ki, kd = g.T
         alpha = self.dt / (self.d_filter_tau + self.dt)
-        x = np.zeros((3, len(g)))
+        x = np.zeros((len(a_d), len(g)))
         d = np.zeros(len(g))
         integ = np.zeros(len(g))
         y_prev = np.zeros(len(g))
-        # the command reaches the plant dead_samples + 1 samples later (the sample delay and the
-        # dead time): a ring one longer, written at i and read where i + 1 will be written
-        lag = self.dead_samples + 2
+        # the command reaches the plant (whose sample delay is in a_d) dead_samples later: a ring
+        # one longer, written at i and read where i + 1 will be written
+        lag = self.dead_samples + 1
         ring = np.zeros((lag, len(g)))
         y = y_prev
         for i in range(k + 1):

@@ -135,10 +135,12 @@ class PolicyState:
         """Per action, whether :attr:`model` certifies the gains it would leave."""
         if self.model is None:
             raise ValueError("certified_actions() needs a model")
-        b = self.bounding
-        left = np.array([b.gains(b.apply(self.log_gains, a)).as_tuple()
-                         for a in range(b.n_actions)])
+        left = np.array([self.gains_after(a).as_tuple() for a in range(self.bounding.n_actions)])
         return self.model.certified(left)
+
+    def gains_after(self, action: int) -> Gains:
+        """The gains ``action`` would leave from the current ones (nothing is commanded)."""
+        return self.bounding.gains(self.bounding.apply(self.log_gains, action))
 
     def loop_latency_s(self) -> float | None:
         """The loop delay the cap acts on: ``None`` without a cap or with the loop flag off;

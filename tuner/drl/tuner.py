@@ -237,8 +237,7 @@ class DrlTuner(Tuner):
         sets = sets[:self.rank]
         if not sets:
             return None
-        gains = [self.state.bounding.gains(self.state.bounding.apply(self.state.log_gains, a))
-                 for a in sets]
+        gains = [self.state.gains_after(a) for a in sets]
         err = self.model.step_errors([g.as_tuple() for g in gains], hold_s=self.period_s)
         self.ranked = [(a, g, float(e)) for a, g, e in zip(sets, gains, err, strict=True)]
         best = int(np.argmin(err))  # the first (best Q) of equals
