@@ -61,11 +61,17 @@ class RelayController:
 
 def autotune_zn(scenario: Scenario, *, seed: int | None = None, setpoint_mm: float = 0.1,
                 relay_fraction: float = 0.15, max_time_s: float = 60.0, skip_cycles: int = 2,
-                cycles: int = 4, rel_tol: float = 0.01) -> AutotuneResult:
-    """Ku, Pu and the ZN gains of ``scenario``'s axial loop, by a relay in the PID's place.
+                cycles: int = 4, rel_tol: float = 0.01,
+                hysteresis_mm: float = 0.0) -> AutotuneResult:
+    """Ku, Pu and the ZN gains of ``scenario``'s axial loop, by a relay in the PID's place
+    (``hysteresis_mm`` > 0: a relay with that hysteresis, whose point is short of -180 deg by
+    asin(h / a); :meth:`tuner.loopmodel.LoopModel.fit_shape`).
 
     Raises :class:`tuner.zn.AutotuneError` when no stable limit cycle comes within
     ``max_time_s`` (e.g. a relay too weak to cross the setpoint)."""
+    if not (isinstance(hysteresis_mm, (int, float)) and not isinstance(hysteresis_mm, bool)
+            and math.isfinite(hysteresis_mm) and hysteresis_mm >= 0):
+        raise ValueError(f"hysteresis_mm = {hysteresis_mm!r}: expected a finite width >= 0 mm")
     seed = scenario.seed if seed is None else seed
     ctl = scenario.controller
     d = relay_fraction * scenario.plant.axial.force_limit
@@ -73,8 +79,8 @@ def autotune_zn(scenario: Scenario, *, seed: int | None = None, setpoint_mm: flo
                         setpoints={"kind": "constant", "value_mm": setpoint_mm,
                                    "duration_s": max_time_s},
                         safety=replace(scenario.safety, velocity_limit_m_s=100.0))
-    relay = Relay(d=d, setpoint=setpoint_mm, dt=ctl.dt, skip_cycles=skip_cycles, cycles=cycles,
-                  rel_tol=rel_tol, d_scale=ctl.d_scale)
+    relay = Relay(d=d, setpoint=setpoint_mm, dt=ctl.dt, hysteresis=hysteresis_mm,
+                  skip_cycles=skip_cycles, cycles=cycles, rel_tol=rel_tol, d_scale=ctl.d_scale)
     stack = build_stack(run, tuner=FixedTuner(), seed=seed)
     core = stack.slave.core
     core.pid_axial = RelayController(relay, core.pid_axial)  # type: ignore[assignment]
@@ -92,16 +98,29 @@ def autotune_zn(scenario: Scenario, *, seed: int | None = None, setpoint_mm: flo
                         f"{where} for {max_time_s:g} s")
 
 
+#: ``identify_loop(shape=True)``'s second relay: its hysteresis as a fraction of the first
+#: relay's oscillation amplitude (the second oscillates wider, so its h / a is about 0.3 and its
+#: point about 17 deg short of -180 deg, at 0.70-0.76 times the frequency on this project's plants).
+SHAPE_HYSTERESIS = 0.5
+
+
 def identify_loop(scenario: Scenario, *, nominal: AxisParams | None = None,
-                  seed: int | None = None) -> LoopModel:
+                  seed: int | None = None, shape: bool = False) -> LoopModel:
     """The live loop of ``scenario`` (:mod:`tuner.loopmodel`): :func:`autotune_zn`'s relay point,
     fitted on ``nominal`` (default: the scenario's own axial plant, its design model) with the
-    scenario's controller period, D scale and filter. Raises :class:`tuner.zn.AutotuneError` or
-    ``ValueError`` (one line) when the relay finds no limit cycle or no dead time explains it."""
+    scenario's controller period, D scale and filter. With ``shape`` a second relay, with
+    hysteresis :data:`SHAPE_HYSTERESIS` x the first one's amplitude, gives a second point, and
+    the plant's mass and motor lag are fitted too (:meth:`LoopModel.fit_shape`). Raises
+    :class:`tuner.zn.AutotuneError` or ``ValueError`` (one line) when a relay finds no limit
+    cycle or no model explains its point."""
     r = autotune_zn(scenario, seed=seed)
     ctl = scenario.controller
-    return LoopModel.fit(r.ku, r.pu, nominal=scenario.plant.axial if nominal is None else nominal,
-                         dt=ctl.dt, d_scale=ctl.d_scale, d_filter_tau=ctl.d_filter_tau)
+    axis = scenario.plant.axial if nominal is None else nominal
+    kw = {"nominal": axis, "dt": ctl.dt, "d_scale": ctl.d_scale, "d_filter_tau": ctl.d_filter_tau}
+    if not shape:
+        return LoopModel.fit(r.ku, r.pu, **kw)
+    h = autotune_zn(scenario, seed=seed, hysteresis_mm=SHAPE_HYSTERESIS * r.amplitude)
+    return LoopModel.fit_shape(r.ku, r.pu, h.ku, h.pu, h.hysteresis / h.amplitude, **kw)
 
 
-__all__ = ["AutotuneError", "RelayController", "autotune_zn", "identify_loop"]
+__all__ = ["SHAPE_HYSTERESIS", "AutotuneError", "RelayController", "autotune_zn", "identify_loop"]

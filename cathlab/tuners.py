@@ -178,7 +178,8 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
                 policy: Path | None = None, online: bool = False,
                 checkpoint: Path | None = None, fallback: bool = False,
                 progress: Callable[[int, int, float], object] | None = None,
-                identify: bool = False, rank: int | None = None) -> Tuner:
+                identify: bool = False, rank: int | None = None, shape: bool = False,
+                rank_periods: int | None = None) -> Tuner:
     """The tuner ``name`` set up for ``scenario``.
 
     ``drl`` runs ``policy``, by default :data:`SHIPPED_POLICY`; with ``identify`` it first
@@ -186,7 +187,9 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
     the link, fitted on the scenario's own plant) and takes, while the loop crosses the network,
     only the actions the model certifies (:mod:`tuner.loopmodel`); with ``rank`` K as well, the
     model picks at reset the set held for the run among the policy's K best (``DrlTuner``'s
-    ``rank``). ``zn`` and ``optimal`` use a
+    ``rank``; ``rank_periods`` P: scored over P periods of stepping setpoints); with ``shape``
+    the identification runs a second relay and fits the plant's mass and motor lag too
+    (``identify_loop(shape=True)``). ``zn`` and ``optimal`` use a
     saved gains file (``gains_file``, else the default ``tuned/<scenario>.<tuner>.json`` if
     present), else they tune now (``progress``: as :func:`tune`'s).
     """
@@ -203,6 +206,16 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
                                 "grid's sets)")
         if not identify:
             raise ScenarioError("--rank needs --identify (the identified loop ranks the policy's "
+                                "candidates)")
+    if shape and not identify:
+        raise ScenarioError("--shape needs --identify (it is how the loop is identified)")
+    if rank_periods is not None:
+        if (isinstance(rank_periods, bool) or not isinstance(rank_periods, int)
+                or not 1 <= rank_periods <= 1000):
+            raise ScenarioError(f"--rank-periods {rank_periods!r}: expected an integer in "
+                                "[1, 1000]")
+        if rank is None:
+            raise ScenarioError("--rank-periods needs --rank (it is how the model scores the "
                                 "candidates)")
     if gains_file is not None:
         tname, gains = load_gains(gains_file)
@@ -224,12 +237,13 @@ def build_tuner(name: str, scenario: Scenario, *, gains_file: Path | None = None
             from tuner.zn import AutotuneError
 
             try:
-                kw["model"] = identify_loop(scenario)
+                kw["model"] = identify_loop(scenario, shape=shape)
             except (AutotuneError, ValueError) as exc:
                 raise ScenarioError("--identify: " + " ".join(str(exc).split())) from None
             print(f"cathlab: {kw['model'].describe()}", file=sys.stderr)
             if rank is not None:
                 kw["rank"] = rank
+                kw["rank_periods"] = 1 if rank_periods is None else rank_periods
         if online and checkpoint is not None:
             kw.update(checkpoint_every=10, checkpoint_path=checkpoint)
         if fallback:  # a live tuner process: log and fall back to fixed gains, never garbage

@@ -61,7 +61,11 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   ``drl-loop-cap-ident-rank-only``: those, the model also choosing at reset, on either side of
   the network, the set held for the run among the policy's 4 best allowed grid sets (the one
   whose step it tracks best in a tuning period); ``drl-loop-cap-ident-rank48-only``: the same
-  among all 48 (the model alone: the policy only masks);
+  among all 48 (the model alone: the policy only masks); ``drl-loop-cap-ident-rank48-p10-only``:
+  that one scoring each set over 10 tuning periods of stepping setpoints (``rank_periods``);
+  ``drl-loop-cap-shape-only``, ``drl-loop-cap-shape-rank-only`` and
+  ``drl-loop-cap-shape-rank48-only``: drl-loop-cap-ident-only, and the 4 and 48 rankings over
+  10 periods, with the plant's shape identified too (:data:`SHAPE_METHODS`: a second relay);
   ``drl-paper``: the paper's agent),
   evaluated as deployed (the live tuner in the tuner node).
 
@@ -108,11 +112,22 @@ TUNED_FIELDS = ("condition", "method", "key", "kp", "ki", "kd")
 #: the base scenario's nominal plant, and the tuner takes only actions it certifies while the
 #: loop crosses the network
 IDENTIFIED_METHODS = ("drl-loop-cap-ident-only", "drl-loop-cap-ident-rank-only",
-                      "drl-loop-cap-ident-rank48-only")
+                      "drl-loop-cap-ident-rank48-only", "drl-loop-cap-ident-rank48-p10-only",
+                      "drl-loop-cap-shape-only", "drl-loop-cap-shape-rank-only",
+                      "drl-loop-cap-shape-rank48-only")
+#: Identified methods whose model also fits the plant's shape, from a second relay with
+#: hysteresis (``identify_loop(shape=True)``)
+SHAPE_METHODS = ("drl-loop-cap-shape-only", "drl-loop-cap-shape-rank-only",
+                 "drl-loop-cap-shape-rank48-only")
 #: Identified methods whose model also picks, at reset, the gain set held for the run among the
 #: policy's best K allowed ``set`` actions (:class:`tuner.drl.DrlTuner`'s ``rank``); 48 is the
 #: whole grid, so the policy only masks
-RANK_OF = {"drl-loop-cap-ident-rank-only": 4, "drl-loop-cap-ident-rank48-only": 48}
+RANK_OF = {"drl-loop-cap-ident-rank-only": 4, "drl-loop-cap-ident-rank48-only": 48,
+           "drl-loop-cap-ident-rank48-p10-only": 48, "drl-loop-cap-shape-rank-only": 4,
+           "drl-loop-cap-shape-rank48-only": 48}
+#: The tuning periods a ranking method's model scores a set over (``rank_periods``; 1 if absent)
+RANK_PERIODS_OF = {"drl-loop-cap-ident-rank48-p10-only": 10, "drl-loop-cap-shape-rank-only": 10,
+                   "drl-loop-cap-shape-rank48-only": 10}
 
 
 @dataclass(frozen=True)
@@ -159,6 +174,18 @@ SUITES: dict[str, Suite] = {
     #: (``drl-loop-cap-ident-rank48-only``), built on the oracle's tuning seed, judged here
     "full-fresh": Suite(tuple(c for c in FAMILY_OF if c != "flexible"),
                         eval_seeds=tuple(range(10_105, 10_110))),
+    #: the same conditions on 5 more evaluation seeds, disjoint from every suite above:
+    #: ``full-fresh``' mass x2 (the one-point model misreads the heavier plant as dead time)
+    #: led to fitting the plant's shape from a second relay and to scoring a set over 10
+    #: periods of stepping setpoints (``drl-loop-cap-shape-rank-only``, ``-rank48-only``,
+    #: ``drl-loop-cap-shape-only``, ``drl-loop-cap-ident-rank48-p10-only``), built on the
+    #: oracle's tuning seed, judged here
+    "full-fresh2": Suite(tuple(c for c in FAMILY_OF if c != "flexible"),
+                         eval_seeds=tuple(range(10_110, 10_115))),
+    #: the two loop conditions on 20 more evaluation seeds, disjoint from every suite above:
+    #: how often the ``full-fresh2`` methods leave 2 mm across the network (5 seeds are few
+    #: for a rate), judged here
+    "loops-fresh5": Suite(("loop_50", "loop_100"), eval_seeds=tuple(range(10_115, 10_135))),
 }
 
 
@@ -210,7 +237,8 @@ def run_task(task: Task) -> dict[str, Any]:
 
         torch.set_num_threads(1)
         model = identified_model(task, s) if task.method in IDENTIFIED_METHODS else None
-        tuner = DrlTuner(task.policy, model=model, rank=RANK_OF.get(task.method))
+        tuner = DrlTuner(task.policy, model=model, rank=RANK_OF.get(task.method),
+                         rank_periods=RANK_PERIODS_OF.get(task.method, 1))
     else:
         g = Gains(*task.gains) if task.gains is not None else s.controller.axial
         tuner = TunedGains(task.method, {"axial": g, "rotation": s.controller.rotation})
@@ -231,17 +259,19 @@ _MODELS: dict[tuple[str, str], Any] = {}
 def identified_model(task: Task, s: Any) -> Any:
     """The :class:`tuner.loopmodel.LoopModel` of ``task``'s condition (scenario ``s``): ZN's relay
     experiment on it (at :data:`ORACLE_SEED`), fitted on the base scenario's nominal axial
-    plant; cached per worker."""
+    plant (and its shape too, from a second relay, for :data:`SHAPE_METHODS`); cached per
+    worker."""
     import json
 
     from cathlab.autotune import identify_loop
     from cathlab.scenario import load_scenario_data
 
-    key = (task.condition, json.dumps(task.base, sort_keys=True, default=str))
+    shape = task.method in SHAPE_METHODS
+    key = (task.condition, json.dumps(task.base, sort_keys=True, default=str), shape)
     if key not in _MODELS:
         nominal = load_scenario_data(task.base, base_dir=Path(task.base_dir) if task.base_dir
                                      else None).plant.axial
-        _MODELS[key] = identify_loop(s, nominal=nominal, seed=ORACLE_SEED)
+        _MODELS[key] = identify_loop(s, nominal=nominal, seed=ORACLE_SEED, shape=shape)
     return _MODELS[key]
 
 
@@ -433,6 +463,10 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-loop-cap-ident-only": "adaptive-loop-cap-only",
                    "drl-loop-cap-ident-rank-only": "adaptive-loop-cap-only",
                    "drl-loop-cap-ident-rank48-only": "adaptive-loop-cap-only",
+                   "drl-loop-cap-ident-rank48-p10-only": "adaptive-loop-cap-only",
+                   "drl-loop-cap-shape-only": "adaptive-loop-cap-only",
+                   "drl-loop-cap-shape-rank-only": "adaptive-loop-cap-only",
+                   "drl-loop-cap-shape-rank48-only": "adaptive-loop-cap-only",
                    "drl-paper": "paper"}
 
 

@@ -25,13 +25,13 @@ def delay_ss(n: int, dt: float) -> ct.StateSpace:
 def loop_ss(model: LoopModel, gains: tuple[float, float, float]) -> ct.StateSpace:
     """The model's open loop, written out independently with python-control: Slave's discrete
     PID (integral updated before the output, the filtered derivative on the measurement) times
-    K z^-n times the nominal plant, in state space."""
+    K z^-n times the model's plant (the nominal, its shape scaled), in state space."""
     kp, ki, kd = gains
     dt = model.dt
     a = dt / (model.d_filter_tau + dt)
     z = ct.tf([1.0, 0.0], [1.0], dt)
     pid = kp + ki * dt * z / (z - 1) + model.d_scale * kd * (a / dt) * (z - 1) / (z - (1 - a))
-    num, den = _plant_z(model.nominal, dt)
+    num, den = _plant_z(model.plant, dt)
     plant = ct.tf(list(num), list(den), dt)
     return model.gain * ct.ss(pid) * ct.ss(plant) * delay_ss(model.dead_samples, dt)
 
@@ -42,19 +42,20 @@ def python_control_unstable(model: LoopModel, gains: tuple[float, float, float])
 
 
 def python_control_step_error(model: LoopModel, gains: tuple[float, float, float],
-                              hold_s: float) -> float:
+                              hold_s: float, periods: int = 1) -> float:
     """``|1 - y|`` ``hold_s`` after a unit setpoint step, by python-control's simulation of the
-    state-space loop, the derivative on the measurement: y / r = P C_pi / (1 + P (C_pi + C_d))."""
+    state-space loop, the derivative on the measurement: y / r = P C_pi / (1 + P (C_pi + C_d));
+    with ``periods`` P, the root of the sum of its squares at hold_s, 2 hold_s, ... P hold_s."""
     kp, ki, kd = gains
     dt = model.dt
     a = dt / (model.d_filter_tau + dt)
     z = ct.tf([1.0, 0.0], [1.0], dt)
     c_pi = ct.ss(kp + ki * dt * z / (z - 1))
     c_d = ct.ss(model.d_scale * kd * (a / dt) * (z - 1) / (z - (1 - a)))
-    num, den = _plant_z(model.nominal, dt)
+    num, den = _plant_z(model.plant, dt)
     plant = model.gain * ct.ss(ct.tf(list(num), list(den), dt)) * delay_ss(model.dead_samples, dt)
     closed = ct.feedback(plant, c_pi + c_d) * c_pi
     k = max(1, int(round(hold_s / dt)))
-    t = np.arange(k + 1) * dt
-    y = ct.forced_response(closed, t, np.ones(k + 1)).outputs
-    return abs(1.0 - float(np.squeeze(y)[k]))
+    t = np.arange(k * periods + 1) * dt
+    y = np.squeeze(ct.forced_response(closed, t, np.ones(k * periods + 1)).outputs)
+    return float(np.sqrt(sum((1.0 - y[k * i]) ** 2 for i in range(1, periods + 1))))

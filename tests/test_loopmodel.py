@@ -65,6 +65,84 @@ def test_the_step_error_matches_python_control_s_simulation_of_the_loop(n):
         model.step_errors(GRID, hold_s=0)
 
 
+@pytest.mark.parametrize("n, mass, tau", [(0, 2.0, 1.0), (40, 0.5, 2.0)])
+def test_the_step_error_over_periods_matches_python_control_on_a_shaped_model(n, mass, tau):
+    """With ``periods`` 10: the root of the sum of the squared errors at the ends of 10 periods,
+    python-control's forced response of the same loop on a plant with its mass and motor lag
+    scaled (so both use the shaped plant), to 1e-8."""
+    model = LoopModel(NOMINAL, n, 0.9, mass_scale=mass, tau_scale=tau)
+    err = model.step_errors(GRID, hold_s=0.5, periods=10)
+    one = model.step_errors(GRID, hold_s=0.5)
+    stable = np.flatnonzero(np.isfinite(err))
+    assert len(stable) > 4
+    for i in stable[::5]:
+        assert err[i] == pytest.approx(python_control_step_error(model, GRID[i], 0.5, 10),
+                                       abs=1e-8), (n, GRID[i])
+    assert (err[stable] >= one[stable] - 1e-15).all()  # it sums the first period's square too
+    for bad in (0, 1001, 2.0, True):
+        with pytest.raises(ValueError, match=r"periods = .*: expected an integer in \[1, 1000\]"):
+            model.step_errors(GRID, periods=bad)
+
+
+def _relay_points(axis: AxisParams, n: int, gain: float, ratio: float) -> tuple[float, ...]:
+    """The two points a plain relay and a relay with hysteresis h / a = ``ratio`` would report
+    on the loop ``gain`` z^-n x ``axis`` (ZOH, with the sample delay): each frequency where the
+    loop's phase is -180 deg (+ asin(ratio)), and 1 / its gain there."""
+    from scipy.optimize import brentq
+
+    num, den = _plant_z(axis, DT)
+
+    def loop(w: float) -> complex:
+        z = np.exp(1j * w * DT)
+        return gain * np.polyval(num, z) / np.polyval(den, z) * z ** (-n)
+
+    ws = np.geomspace(0.05, 200.0, 20_000)
+    z = np.exp(1j * ws * DT)
+    unwrapped = np.unwrap(np.angle(gain * np.polyval(num, z) / np.polyval(den, z) * z ** (-n)))
+    out = []
+    for target in (-math.pi, -math.pi + math.asin(ratio)):
+        i = int(np.argmax(unwrapped < target))  # the first grid point past the target phase
+        lo, ref = ws[i - 1], unwrapped[i - 1]
+        w = brentq(lambda v, t=target, r=ref, a=lo: r + np.angle(loop(v) / loop(a)) - t, lo, ws[i])
+        out += [1.0 / abs(loop(w)), 2 * math.pi / w]
+    return tuple(out)
+
+
+@pytest.mark.parametrize("mass, tau, n, gain", [(2.0, 1.0, 0, 1.0), (1.0, 2.0, 0, 1.0),
+                                                (0.5, 2.0, 0, 1.0), (1.0, 1.0, 100, 1.0),
+                                                (2.0, 1.0, 60, 0.8)])
+def test_the_shape_fit_recovers_mass_motor_lag_and_dead_time_from_two_exact_points(
+        mass, tau, n, gain):
+    """Two exact relay points of a loop whose plant has the mass and motor lag scaled (on the
+    fit's grid), and whose dead time and gain are known: the fit gives them back, within 10 %
+    where a lighter mass and a longer lag nearly trade (0.5 and 2 read as 0.54 and 1.87). The
+    one-point fit reads the heavier plant as dead time."""
+    axis = AxisParams(mass=NOMINAL.mass * mass, motor_tau=NOMINAL.motor_tau * tau)
+    ku, pu, ku_h, pu_h = _relay_points(axis, n, gain, 0.3)
+    m = LoopModel.fit_shape(ku, pu, ku_h, pu_h, 0.3, nominal=NOMINAL)
+    assert (m.mass_scale, m.tau_scale) == (pytest.approx(mass, rel=0.1), pytest.approx(tau, rel=0.1))
+    assert abs(m.dead_samples - n) <= 1 and m.gain == pytest.approx(gain, rel=0.02)
+    assert m.plant.mass == pytest.approx(axis.mass, rel=0.1)
+    assert ("mass x" in m.describe()) == ((m.mass_scale, m.tau_scale) != (1.0, 1.0))
+    if (mass, n) == (2.0, 0):
+        assert LoopModel.fit(ku, pu, nominal=NOMINAL).dead_samples * DT > 0.03
+
+
+@pytest.mark.parametrize("kwargs, what", [
+    (dict(hysteresis_ratio=0.0), "hysteresis_ratio = 0.0: expected h / a in (0, 1)"),
+    (dict(hysteresis_ratio=1.0), "hysteresis_ratio = 1.0"),
+    (dict(ku_h=-1.0), "ku_h = -1.0: expected a finite value > 0 N/mm"),
+    (dict(pu_h=1e-3), "pu_h = 0.001: expected a period longer than two control periods"),
+    (dict(scales=[1.0, -2.0]), "scales = [1.0, -2.0]: expected finite factors > 0"),
+])
+def test_a_bad_second_point_is_refused_in_one_line(kwargs, what):
+    args = {"ku": 2.35, "pu": 0.646, "ku_h": 1.25, "pu_h": 0.892, "hysteresis_ratio": 0.27,
+            **kwargs}
+    with pytest.raises(ValueError) as exc:
+        LoopModel.fit_shape(nominal=NOMINAL, **args)
+    assert what in str(exc.value) and "\n" not in str(exc.value)
+
+
 def test_certified_means_stable_with_the_gain_margin_too():
     m = LoopModel(NOMINAL, 106, 1.0)
     one = m.unstable_roots(GRID) == 0
@@ -132,6 +210,59 @@ def test_on_the_100_ms_loop_the_model_finds_the_network_delay(loop_100):
     # 2 x 100 ms of link plus the lockstep's sampling of it: 200-210 ms beyond the sample delay
     assert 0.200 <= m.dead_samples * m.dt <= 0.210
     assert m.gain == pytest.approx(1.0, abs=0.1)  # the plant is the nominal one
+
+
+def test_the_second_relay_reads_the_heavier_carriage_as_mass_not_dead_time():
+    """The benchmark's mass x2 condition in the simulator (MuJoCo, the relay on the slave): the
+    one-point fit reads more than 30 ms of dead time; with the hysteresis relay's second point
+    the fit reads mass x2 (within 10 %) and at most 2 ms of dead time. A relay hysteresis out of
+    range is refused in one line."""
+    from cathlab.autotune import autotune_zn, identify_loop
+    from cathlab.scenario import load_scenario, resolve_scenario
+    from experiments.conditions import condition
+
+    base = load_scenario(resolve_scenario("adaptive"))
+    s = condition(base, "mass_x2")
+    plain = identify_loop(s, nominal=base.plant.axial, seed=1000)
+    shaped = identify_loop(s, nominal=base.plant.axial, seed=1000, shape=True)
+    assert plain.dead_samples * plain.dt > 0.030 and plain.mass_scale == 1.0
+    assert shaped.mass_scale == pytest.approx(2.0, rel=0.1)
+    assert shaped.dead_samples * shaped.dt <= 0.002
+    for bad in (-0.1, math.inf):
+        with pytest.raises(ValueError, match=r"hysteresis_mm = .*: expected a finite width >= 0"):
+            autotune_zn(s, hysteresis_mm=bad)
+
+
+def test_the_benchmark_s_shape_methods_get_the_shape_model_and_score_over_10_periods():
+    """The benchmark's identified model for a shape method is the two-relay fit (mass x2 read
+    as such), for the other identified methods the one-point fit, cached apart; the rank
+    methods' periods are those the README states."""
+    from cathlab.scenario import load_scenario, resolve_scenario
+    from experiments.benchmark import (
+        RANK_OF,
+        RANK_PERIODS_OF,
+        SHAPE_METHODS,
+        Task,
+        _scenario,
+        identified_model,
+    )
+
+    base = load_scenario(resolve_scenario("adaptive"))
+    data = base.to_data(resolved=True)
+    bdir = str(base.base_dir) if base.base_dir else None
+    common = dict(base=data, base_dir=bdir, condition="mass_x2", train_seed=0,
+                  eval_seed=10_001, setpoints=24, warmup=14, policy=str(CAP_POLICY))
+    s = _scenario(data, bdir, "mass_x2", 24)
+    shaped = identified_model(Task(method="drl-loop-cap-shape-rank48-only", **common), s)
+    plain = identified_model(Task(method="drl-loop-cap-ident-rank48-only", **common), s)
+    assert shaped.mass_scale == pytest.approx(2.0, rel=0.1) and plain.mass_scale == 1.0
+    assert set(SHAPE_METHODS) == {"drl-loop-cap-shape-only", "drl-loop-cap-shape-rank-only",
+                                  "drl-loop-cap-shape-rank48-only"}
+    assert RANK_OF["drl-loop-cap-shape-rank-only"] == 4
+    assert {m: RANK_PERIODS_OF.get(m, 1) for m in RANK_OF} == {
+        "drl-loop-cap-ident-rank-only": 1, "drl-loop-cap-ident-rank48-only": 1,
+        "drl-loop-cap-ident-rank48-p10-only": 10, "drl-loop-cap-shape-rank-only": 10,
+        "drl-loop-cap-shape-rank48-only": 10}
 
 
 @pytest.mark.slow
@@ -226,6 +357,29 @@ def test_rank_holds_the_model_s_best_of_the_policy_s_best_sets_from_reset():
     hopeless = LoopModel(NOMINAL, 2000, 50.0)
     t = DrlTuner(CAP_POLICY, model=hopeless, rank=4)
     assert t.reset(start)["axial"] == plain and t.held is None
+
+
+def test_rank_periods_scores_the_candidates_over_that_many_periods():
+    """rank_periods=10: the ranked errors are the model's over 10 periods, and on the nominal
+    plant's shape fit (seed 1,000) they pick (10, 0.3, 10) where one period picks
+    (10, 0.05, 10); refused out of [1, 1000]."""
+    from slave import Gains
+    from tuner.drl import DrlTuner
+
+    model = LoopModel(NOMINAL, 2, 1.031, mass_scale=1.07, tau_scale=0.93)
+    start = {"axial": Gains(1.2, 1.0, 0.01)}
+    one = DrlTuner(CAP_POLICY, model=model, rank=48).reset(start)["axial"]
+    t = DrlTuner(CAP_POLICY, model=model, rank=48, rank_periods=10)
+    ten = t.reset(start)["axial"]
+    errs = model.step_errors([g.as_tuple() for _, g, _ in t.ranked], hold_s=t.period_s,
+                             periods=10)
+    assert [e for _, _, e in t.ranked] == pytest.approx(errs.tolist())
+    assert ten == t.ranked[int(np.argmin(errs))][1]
+    assert one.as_tuple() == pytest.approx((10.0, 0.05, 10.0))
+    assert ten.as_tuple() == pytest.approx((10.0, 0.3, 10.0))
+    for bad in (0, 1001, True):
+        with pytest.raises(ValueError, match=r"rank_periods = .*: expected an integer in"):
+            DrlTuner(CAP_POLICY, model=model, rank=4, rank_periods=bad)
 
 
 @pytest.mark.parametrize("kwargs, what", [

@@ -21,6 +21,17 @@ the network's delay and the plant's departure from the nominal at the one freque
 saw; the shape elsewhere is the nominal's. (Where the nominal alone already lags more than
 -180 deg there, ``n`` is 0 and only the gain is matched.)
 
+**Shape** (:meth:`LoopModel.fit_shape`, ``identify_loop(shape=True)``). One point cannot tell a
+heavier carriage from dead time: on mass x2 the plain fit reads 47 ms of dead time, whose
+phase lag grows with frequency where the mass's stays bounded, so it refuses the high-gain,
+high-kd sets that hold best there. A second relay, with hysteresis h, oscillates where the
+loop's phase is -180 deg + asin(h / a) (its amplitude a), at a lower frequency: four numbers for
+four unknowns, the plant's mass and motor lag scales (:attr:`mass_scale`, :attr:`tau_scale`),
+``n`` and ``K``. A grid search over the two scales, ``n`` and ``K`` from the first point as
+above, keeps the pair that meets the second point best. At the benchmark's tuning seed it reads
+mass x2 as mass x2.0 (no dead time), mass x0.5 as x0.57, motor lag x2 as x1.74 (mass x1.15),
+and 50 / 100 ms each way across the network as 101 / 183 ms of dead time.
+
 **Certificate** (:meth:`LoopModel.certified`). A gain set is certified when the closed loop of
 the model is stable with the loop gain x1 and x ``gain_margin`` (default 1.25, about 2 dB, for
 the relay's describing-function error, a few per cent in Ku, and the unmodelled). Stability is
@@ -51,12 +62,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from sim import AxisParams
 from slave import D_SCALE
+
+#: The mass and motor-lag scales :meth:`LoopModel.fit_shape` tries (each): 41 factors from 1/4
+#: to 4, evenly spaced in log (a step of 7 %), 1 among them.
+SHAPE_SCALES: tuple[float, ...] = tuple(float(v) for v in np.exp(np.linspace(math.log(0.25),
+                                                                              math.log(4.0), 41)))
 
 #: The longest dead time a model may have (s): beyond it the relay's point is not a delay of the
 #: loops this project studies, and the certificate's grid would grow without bound.
@@ -92,10 +108,16 @@ class LoopModel:
     d_scale: float = D_SCALE
     d_filter_tau: float = 5e-3
     gain_margin: float = 1.25
+    #: The plant's mass and motor lag as multiples of the nominal's (:meth:`fit_shape`; 1 and 1
+    #: from :meth:`fit`, which keeps the nominal's shape).
+    mass_scale: float = 1.0
+    tau_scale: float = 1.0
     _grid: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _finite_positive("gain", self.gain)
+        _finite_positive("mass_scale", self.mass_scale)
+        _finite_positive("tau_scale", self.tau_scale)
         _finite_positive("dt", self.dt, " s")
         _finite_positive("d_scale", self.d_scale)
         if not (isinstance(self.d_filter_tau, (int, float)) and not isinstance(self.d_filter_tau, bool)
@@ -112,6 +134,14 @@ class LoopModel:
             raise ValueError(f"LoopModel dead_samples = {self.dead_samples!r}: expected an integer "
                              f"in [0, {most}] ({MAX_DEAD_S:g} s at dt = {self.dt:g} s)")
         object.__setattr__(self, "_grid", self._precompute())
+
+    @property
+    def plant(self) -> AxisParams:
+        """The model's plant: the nominal with :attr:`mass_scale` and :attr:`tau_scale` applied."""
+        if self.mass_scale == 1.0 and self.tau_scale == 1.0:
+            return self.nominal
+        return replace(self.nominal, mass=self.nominal.mass * self.mass_scale,
+                       motor_tau=self.nominal.motor_tau * self.tau_scale)
 
     @classmethod
     def fit(cls, ku: float, pu: float, *, nominal: AxisParams, dt: float = 1e-3,
@@ -141,9 +171,68 @@ class LoopModel:
         gain = 1.0 / (ku * abs(g0))
         return cls(nominal, n, float(gain), dt, d_scale, d_filter_tau, gain_margin)
 
+    @classmethod
+    def fit_shape(cls, ku: float, pu: float, ku_h: float, pu_h: float, hysteresis_ratio: float,
+                  *, nominal: AxisParams, dt: float = 1e-3, d_scale: float = D_SCALE,
+                  d_filter_tau: float = 5e-3, gain_margin: float = 1.25,
+                  scales: Sequence[float] | None = None) -> LoopModel:
+        """The model through two relay points, its plant's shape fitted too (module docstring,
+        "Shape"): ``ku``, ``pu`` from the plain relay (phase -180 deg) and ``ku_h``, ``pu_h``
+        from a relay with hysteresis ``hysteresis_ratio`` = h / a of its own oscillation's
+        amplitude (phase -180 deg + asin(h / a), gain ``1 / ku_h``). For every mass and motor
+        lag scale in ``scales`` x ``scales`` (default :data:`SHAPE_SCALES`) the dead time and
+        gain are fitted on the first point as :meth:`fit` does; the pair whose model misses the
+        second point least (complex log error, plus the first point's phase left by rounding
+        the dead time, plus 1e-4 x the squared log scales, so equals go to the nominal) is
+        kept. Raises ``ValueError`` (one line) for a point out of range."""
+        ku = _finite_positive("ku", ku, " N/mm")
+        pu = _finite_positive("pu", pu, " s")
+        ku_h = _finite_positive("ku_h", ku_h, " N/mm")
+        pu_h = _finite_positive("pu_h", pu_h, " s")
+        dt = _finite_positive("dt", dt, " s")
+        r = hysteresis_ratio
+        if not (isinstance(r, (int, float)) and not isinstance(r, bool) and 0.0 < r < 1.0):
+            raise ValueError(f"LoopModel hysteresis_ratio = {r!r}: expected h / a in (0, 1)")
+        for name, p in (("pu", pu), ("pu_h", pu_h)):
+            if 2.0 * math.pi / p * dt >= math.pi:
+                raise ValueError(f"LoopModel {name} = {p!r}: expected a period longer than two "
+                                 f"control periods ({2 * dt:g} s)")
+        grid = SHAPE_SCALES if scales is None else tuple(float(s) for s in scales)
+        if not grid or not all(math.isfinite(s) and s > 0 for s in grid):
+            raise ValueError(f"LoopModel scales = {scales!r}: expected finite factors > 0")
+        w1, w2 = 2.0 * math.pi / pu, 2.0 * math.pi / pu_h
+        z1, z2 = np.exp(1j * w1 * dt), np.exp(1j * w2 * dt)
+        target = math.log(1.0 / ku_h) + 1j * (math.asin(r) - math.pi)
+        most = int(MAX_DEAD_S / dt)
+        best: tuple[float, float, float, int, float] | None = None
+        for sm in grid:
+            for st in grid:
+                axis = replace(nominal, mass=nominal.mass * sm, motor_tau=nominal.motor_tau * st)
+                num, den = _plant_z(axis, dt)
+                g1 = np.polyval(num, z1) / np.polyval(den, z1)
+                phase = float(np.angle(g1))
+                phase = phase - 2.0 * math.pi if phase > 0 else phase
+                n = min(most, max(0, int(round((math.pi + phase) / (w1 * dt)))))
+                left = math.pi + phase - n * w1 * dt  # the -180 deg the dead time does not make
+                k = 1.0 / (ku * abs(g1))
+                g2 = k * np.polyval(num, z2) / np.polyval(den, z2) * z2 ** (-n)
+                miss = complex(np.log(g2)) - target
+                miss = complex(miss.real, (miss.imag + math.pi) % (2.0 * math.pi) - math.pi)
+                cost = (abs(miss) ** 2 + left ** 2
+                        + 1e-4 * (math.log(sm) ** 2 + math.log(st) ** 2))
+                if best is None or cost < best[0]:
+                    best = (cost, sm, st, n, k)
+        assert best is not None
+        _, sm, st, n, k = best
+        if n >= most:
+            raise ValueError(f"LoopModel pu = {pu!r} s: the relay's point needs more than "
+                             f"{MAX_DEAD_S:g} s of dead time")
+        return cls(nominal, n, float(k), dt, d_scale, d_filter_tau, gain_margin,
+                   mass_scale=float(sm), tau_scale=float(st))
+
     # -- the certificate -----------------------------------------------------------------------
     def _precompute(self) -> tuple:
-        num, den = _plant_z(self.nominal, self.dt)
+        num, den = _plant_z(self.plant, self.dt)
         n = self.dead_samples
         alpha = self.dt / (self.d_filter_tau + self.dt)
         beta = 1.0 - alpha
@@ -181,21 +270,28 @@ class LoopModel:
         return ok
 
     def step_errors(self, gains: Sequence[Sequence[float]] | np.ndarray,
-                    hold_s: float = 1.0) -> np.ndarray:
+                    hold_s: float = 1.0, periods: int = 1) -> np.ndarray:
         """The model's tracking error ``|1 - y|`` ``hold_s`` after a unit setpoint step from
         rest, per gain set (rows): how far from a held setpoint each set leaves this loop when
-        the next one comes (``inf`` where the closed loop is not stable at x1). Simulated in
-        state space (the certificate's plant: nominal, ZOH at ``dt``, with its sample delay; the
-        dead time as a shift register), all sets at once; the PID is :class:`slave.Pid`'s law
+        the next one comes (``inf`` where the closed loop is not stable at x1). With
+        ``periods`` P > 1: the root of the sum of the squared errors at ``hold_s``, 2 ``hold_s``,
+        ... P ``hold_s``, the RMS error at the end of a hold when the setpoint steps every
+        ``hold_s`` by independent amounts of unit RMS (superposition: each earlier step's
+        response still settling). Simulated in
+        state space (the certificate's plant, :attr:`plant`: ZOH at ``dt``, with its sample
+        delay; the dead time as a shift register), all sets at once; the PID is :class:`slave.Pid`'s law
         unsaturated: the integral updated before the output, the filtered derivative on the
         measurement (no setpoint kick)."""
         from scipy.signal import tf2ss
 
         g = np.asarray(gains, dtype=np.float64).reshape(-1, 3)
         hold = _finite_positive("hold_s", hold_s, " s")
-        k = max(1, int(round(hold / self.dt)))
+        if isinstance(periods, bool) or not isinstance(periods, int) or not 1 <= periods <= 1000:
+            raise ValueError(f"LoopModel periods = {periods!r}: expected an integer in [1, 1000]")
+        k1 = max(1, int(round(hold / self.dt)))
+        k = k1 * periods
         # the same plant the certificate counts on (with its sample delay), in state space
-        a_d, b_d, c_mm, _ = tf2ss(*_plant_z(self.nominal, self.dt))
+        a_d, b_d, c_mm, _ = tf2ss(*_plant_z(self.plant, self.dt))
         kp, ki, kd = g.T
         alpha = self.dt / (self.d_filter_tau + self.dt)
         x = np.zeros((len(a_d), len(g)))
@@ -207,17 +303,21 @@ class LoopModel:
         lag = self.dead_samples + 1
         ring = np.zeros((lag, len(g)))
         y = y_prev
-        for i in range(k + 1):
-            y = c_mm[0] @ x
-            if i == k:
-                break
-            d = d + alpha * (-(y - y_prev) / self.dt - d)
-            y_prev = y
-            e = 1.0 - y
-            integ = integ + ki * e * self.dt
-            ring[i % lag] = kp * e + self.d_scale * kd * d + integ
-            x = a_d @ x + b_d * (self.gain * ring[(i + 1) % lag])
-        out = np.abs(1.0 - y)
+        sq = np.zeros(len(g))
+        with np.errstate(over="ignore", invalid="ignore"):  # an unstable set's run: inf below
+            for i in range(k + 1):
+                y = c_mm[0] @ x
+                if i and i % k1 == 0:
+                    sq += (1.0 - y) ** 2
+                if i == k:
+                    break
+                d = d + alpha * (-(y - y_prev) / self.dt - d)
+                y_prev = y
+                e = 1.0 - y
+                integ = integ + ki * e * self.dt
+                ring[i % lag] = kp * e + self.d_scale * kd * d + integ
+                x = a_d @ x + b_d * (self.gain * ring[(i + 1) % lag])
+            out = np.sqrt(sq)
         out[self.unstable_roots(g) > 0] = math.inf
         return out
 
@@ -227,9 +327,12 @@ class LoopModel:
         return self._grid[2]
 
     def describe(self) -> str:
-        """One line for a log: the dead time and gain found."""
+        """One line for a log: the dead time and gain found (and the shape, if fitted)."""
+        on = ("the nominal plant" if self.mass_scale == 1.0 and self.tau_scale == 1.0 else
+              f"the nominal plant with mass x{self.mass_scale:.3g} and motor lag "
+              f"x{self.tau_scale:.3g}")
         return (f"identified loop: {self.dead_samples * self.dt * 1000:.0f} ms of dead time beyond "
-                f"the sample delay, gain x{self.gain:.3g} on the nominal plant")
+                f"the sample delay, gain x{self.gain:.3g} on {on}")
 
 
-__all__ = ["MAX_DEAD_S", "LoopModel"]
+__all__ = ["MAX_DEAD_S", "SHAPE_SCALES", "LoopModel"]

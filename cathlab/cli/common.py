@@ -73,7 +73,9 @@ def tuner_for(args: argparse.Namespace, scenario: Scenario, *, quiet: bool = Fal
         return build_tuner(scenario.tuner.name, scenario, gains_file=getattr(args, "gains", None),
                            policy=getattr(args, "policy", None), progress=progress,
                            identify=getattr(args, "identify", False),
-                           rank=getattr(args, "rank", None))
+                           rank=getattr(args, "rank", None),
+                           shape=getattr(args, "shape", False),
+                           rank_periods=getattr(args, "rank_periods", None))
 
 
 def show_progress(*, quiet: bool = False) -> bool:

@@ -171,7 +171,7 @@ def run_recording_plot(mod: ModuleType, options: dict[str, Any]) -> int:
 def add_benchmark(p: argparse.ArgumentParser) -> None:
     p.add_argument("--suite", choices=("small", "full", "nominal", "loops", "loops-fresh",
                                         "loops-fresh2", "loops-fresh3", "loops-fresh4",
-                                        "full-fresh"),
+                                        "full-fresh", "full-fresh2", "loops-fresh5"),
                    help="condition suite (experiments/benchmark.py SUITES; default full)")
     p.add_argument("--out", type=Path, help="output folder (default results/benchmark)")
     p.add_argument("--jobs", type=int_in(1), help="worker processes (default 2)")
@@ -202,7 +202,15 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-ident-rank-only) again (the "
                    "model picks among the policy's 4 best sets), "
                    "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-ident-rank48-only) again (the "
-                   "model picks among all 48) and "
+                   "model picks among all 48), "
+                   "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-ident-rank48-p10-only) again "
+                   "(scored over 10 periods), "
+                   "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-shape-only) again (the plant's "
+                   "shape identified too), "
+                   "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-shape-rank-only) again (and the "
+                   "model picks among the policy's 4 best over 10 periods), "
+                   "adaptive-loop-cap-only-s<k>.pt (drl-loop-cap-shape-rank48-only) again (among "
+                   "all 48) and "
                    "paper-s<k>.pt (drl-paper) (when "
                    "omitted: policies/<scenario name>)")
     p.add_argument("--methods", type=_csv, metavar="M[,M]",
@@ -213,7 +221,9 @@ def add_benchmark(p: argparse.ArgumentParser) -> None:
                    "drl-loop-flag-23-only,drl-gentlest-only,drl-loop-stratified-only,drl-loop-cap-only,"
                    "drl-loop-cap-150-only,drl-loop-cap-twin-only,"
                    "drl-loop-cap-in-force-only,drl-loop-cap-ident-only,drl-loop-cap-ident-rank-only,"
-                   "drl-loop-cap-ident-rank48-only,drl-paper "
+                   "drl-loop-cap-ident-rank48-only,drl-loop-cap-ident-rank48-p10-only,"
+                   "drl-loop-cap-shape-only,drl-loop-cap-shape-rank-only,"
+                   "drl-loop-cap-shape-rank48-only,drl-paper "
                    "(default: all)")
     p.add_argument("--conditions", type=_csv, metavar="C[,C]",
                    help="a subset of the suite's conditions (default: the whole suite)")

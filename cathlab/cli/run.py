@@ -261,6 +261,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--rank", type=int, metavar="K",
                    help="with --identify: the model picks, before the first setpoint, the gain set "
                    "held for the run among the policy's K best (1-48; 48: the whole grid)")
+    r.add_argument("--shape", action="store_true",
+                   help="with --identify: a second relay (with hysteresis) fits the plant's mass "
+                   "and motor lag too, not only the loop's dead time and gain")
+    r.add_argument("--rank-periods", type=int, metavar="P",
+                   help="with --rank: the model scores a set by its RMS error at the ends of P "
+                   "tuning periods of stepping setpoints (1-1000; default 1)")
     r.add_argument("--seed", type=SEED, help="seed (overrides the scenario's)")
     r.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     r.add_argument("--record", metavar="FILE.rrd", help="write a Rerun recording of the run")

@@ -27,7 +27,9 @@ certified, or the PID on the slave, the policy's own mask (and loop-delay cap) a
 the policy's candidates, on either side of the network: at reset it takes the K absolute gain
 sets (``set`` actions) with the largest Q-values among the allowed ones, commands the one whose
 step the model tracks best (:meth:`LoopModel.step_errors` over one tuning period, a held
-setpoint in the paper's protocol) and holds it for the run; the policy no longer acts. If the
+setpoint in the paper's protocol; with ``rank_periods`` P, the RMS of its errors at the ends of
+P periods, as if the setpoint stepped every period) and holds it for the run; the policy no
+longer acts. If the
 model holds none of them stable, the policy acts as without ``rank``. Why at reset: the slave's
 PID changes gains bumplessly, its integral absorbing the jump of the P and D terms, so a change
 while a step is tracked leaves an offset that decays at ki / kp, seconds to minutes here; at
@@ -107,6 +109,7 @@ class DrlTuner(Tuner):
         seed: int | None = None,
         model: LoopModel | None = None,
         rank: int | None = None,
+        rank_periods: int = 1,
     ) -> None:
         from tuner.drl.policy import Policy, load_policy
         from tuner.loopmodel import LoopModel
@@ -138,6 +141,10 @@ class DrlTuner(Tuner):
                 raise ValueError("rank needs model (the identified loop ranks the candidates)")
             if online:
                 raise ValueError("rank does not apply with online=True (it holds its pick)")
+            if isinstance(rank_periods, bool) or not isinstance(rank_periods, int) \
+                    or not 1 <= rank_periods <= 1000:
+                raise ValueError(f"rank_periods = {rank_periods!r}: expected an integer in "
+                                 "[1, 1000]")
             if not any(j == SET for j, _ in self.policy.bounding.table):
                 raise ValueError(f"rank = {rank}: needs a policy with the 'grid' action set "
                                  f"(absolute gain sets); this one has {self.policy.spec.actions!r}")
@@ -145,6 +152,8 @@ class DrlTuner(Tuner):
         self.model = model
         #: How many of the policy's candidates the model ranks (module docstring), or ``None``.
         self.rank = rank
+        #: The tuning periods the model's step error sums over (:meth:`LoopModel.step_errors`).
+        self.rank_periods = rank_periods
         #: This run's ranked candidates ``[(action, gains, model step error), ...]`` (best Q
         #: first) and the action held, ``None`` when the policy acts.
         self.ranked: list[tuple[int, Gains, float]] = []
@@ -238,7 +247,8 @@ class DrlTuner(Tuner):
         if not sets:
             return None
         gains = [self.state.gains_after(a) for a in sets]
-        err = self.model.step_errors([g.as_tuple() for g in gains], hold_s=self.period_s)
+        err = self.model.step_errors([g.as_tuple() for g in gains], hold_s=self.period_s,
+                                     periods=self.rank_periods)
         self.ranked = [(a, g, float(e)) for a, g, e in zip(sets, gains, err, strict=True)]
         best = int(np.argmin(err))  # the first (best Q) of equals
         if not np.isfinite(err[best]):
