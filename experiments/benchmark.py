@@ -65,7 +65,7 @@ Methods, all in the same gain bounds (the base scenario's tuner bounds):
   that one scoring each set over 10 tuning periods of stepping setpoints (``rank_periods``);
   ``drl-loop-cap-shape-only``, ``drl-loop-cap-shape-rank-only`` and
   ``drl-loop-cap-shape-rank48-only``: drl-loop-cap-ident-only, and the 4 and 48 rankings over
-  10 periods, with the plant's shape identified too (:data:`SHAPE_METHODS`: a second relay);
+  10 periods, with the plant's shape identified too (:data:`IDENTIFIED`: a second relay);
   ``drl-paper``: the paper's agent),
   evaluated as deployed (the live tuner in the tuner node).
 
@@ -89,7 +89,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -107,27 +107,32 @@ TUNED_ON = {"oracle-nominal": ("nominal", "oracle")}
 RESULT_FIELDS = ("condition", "family", "method", "train_seed", "eval_seed", "final_error_mm",
                  "max_error_mm", "unstable", "kp", "ki", "kd")
 TUNED_FIELDS = ("condition", "method", "key", "kp", "ki", "kd")
-#: Learned methods deployed with the loop identified first: the relay experiment ZN runs on each
-#: condition (the same one, at :data:`ORACLE_SEED`) fits a :class:`tuner.loopmodel.LoopModel` on
-#: the base scenario's nominal plant, and the tuner takes only actions it certifies while the
-#: loop crosses the network
-IDENTIFIED_METHODS = ("drl-loop-cap-ident-only", "drl-loop-cap-ident-rank-only",
-                      "drl-loop-cap-ident-rank48-only", "drl-loop-cap-ident-rank48-p10-only",
-                      "drl-loop-cap-shape-only", "drl-loop-cap-shape-rank-only",
-                      "drl-loop-cap-shape-rank48-only")
-#: Identified methods whose model also fits the plant's shape, from a second relay with
-#: hysteresis (``identify_loop(shape=True)``)
-SHAPE_METHODS = ("drl-loop-cap-shape-only", "drl-loop-cap-shape-rank-only",
-                 "drl-loop-cap-shape-rank48-only")
-#: Identified methods whose model also picks, at reset, the gain set held for the run among the
-#: policy's best K allowed ``set`` actions (:class:`tuner.drl.DrlTuner`'s ``rank``); 48 is the
-#: whole grid, so the policy only masks
-RANK_OF = {"drl-loop-cap-ident-rank-only": 4, "drl-loop-cap-ident-rank48-only": 48,
-           "drl-loop-cap-ident-rank48-p10-only": 48, "drl-loop-cap-shape-rank-only": 4,
-           "drl-loop-cap-shape-rank48-only": 48}
-#: The tuning periods a ranking method's model scores a set over (``rank_periods``; 1 if absent)
-RANK_PERIODS_OF = {"drl-loop-cap-ident-rank48-p10-only": 10, "drl-loop-cap-shape-rank-only": 10,
-                   "drl-loop-cap-shape-rank48-only": 10}
+class Identified(NamedTuple):
+    """How a learned method deployed with the loop identified first is set up: the relay
+    experiment ZN runs on each condition (the same one, at :data:`ORACLE_SEED`) fits a
+    :class:`tuner.loopmodel.LoopModel` on the base scenario's nominal plant, and the tuner takes
+    only actions it certifies while the loop crosses the network."""
+
+    #: the model also fits the plant's shape, from a second relay with hysteresis
+    #: (``identify_loop(shape=True)``)
+    shape: bool = False
+    #: the model also picks, at reset, the gain set held for the run among the policy's best K
+    #: allowed ``set`` actions (:class:`tuner.drl.DrlTuner`'s ``rank``); 48 is the whole grid,
+    #: so the policy only masks
+    rank: int | None = None
+    #: the tuning periods the model scores a set over (``rank_periods``)
+    periods: int = 1
+
+
+#: method -> how it identifies and uses the loop (every one runs drl-loop-cap-only's policies)
+IDENTIFIED = {"drl-loop-cap-ident-only": Identified(),
+              "drl-loop-cap-ident-rank-only": Identified(rank=4),
+              "drl-loop-cap-ident-rank48-only": Identified(rank=48),
+              "drl-loop-cap-ident-rank48-p10-only": Identified(rank=48, periods=10),
+              "drl-loop-cap-shape-only": Identified(shape=True),
+              "drl-loop-cap-shape-rank-only": Identified(shape=True, rank=4, periods=10),
+              "drl-loop-cap-shape-rank48-only": Identified(shape=True, rank=48, periods=10)}
+IDENTIFIED_METHODS = tuple(IDENTIFIED)
 
 
 @dataclass(frozen=True)
@@ -236,9 +241,9 @@ def run_task(task: Task) -> dict[str, Any]:
         from tuner.drl import DrlTuner
 
         torch.set_num_threads(1)
-        model = identified_model(task, s) if task.method in IDENTIFIED_METHODS else None
-        tuner = DrlTuner(task.policy, model=model, rank=RANK_OF.get(task.method),
-                         rank_periods=RANK_PERIODS_OF.get(task.method, 1))
+        how = IDENTIFIED.get(task.method, Identified())
+        model = identified_model(task, s) if task.method in IDENTIFIED else None
+        tuner = DrlTuner(task.policy, model=model, rank=how.rank, rank_periods=how.periods)
     else:
         g = Gains(*task.gains) if task.gains is not None else s.controller.axial
         tuner = TunedGains(task.method, {"axial": g, "rotation": s.controller.rotation})
@@ -259,14 +264,14 @@ _MODELS: dict[tuple[str, str], Any] = {}
 def identified_model(task: Task, s: Any) -> Any:
     """The :class:`tuner.loopmodel.LoopModel` of ``task``'s condition (scenario ``s``): ZN's relay
     experiment on it (at :data:`ORACLE_SEED`), fitted on the base scenario's nominal axial
-    plant (and its shape too, from a second relay, for :data:`SHAPE_METHODS`); cached per
+    plant (and its shape too, from a second relay, where :data:`IDENTIFIED` says); cached per
     worker."""
     import json
 
     from cathlab.autotune import identify_loop
     from cathlab.scenario import load_scenario_data
 
-    shape = task.method in SHAPE_METHODS
+    shape = IDENTIFIED[task.method].shape
     key = (task.condition, json.dumps(task.base, sort_keys=True, default=str), shape)
     if key not in _MODELS:
         nominal = load_scenario_data(task.base, base_dir=Path(task.base_dir) if task.base_dir
@@ -460,13 +465,7 @@ POLICY_PREFIXES = {"drl": "adaptive", "drl-final": "adaptive-final", "drl-15k": 
                    "drl-loop-cap-150-only": "adaptive-loop-cap-150-only",
                    "drl-loop-cap-twin-only": "adaptive-loop-cap-twin-only",
                    "drl-loop-cap-in-force-only": "adaptive-loop-cap-in-force-only",
-                   "drl-loop-cap-ident-only": "adaptive-loop-cap-only",
-                   "drl-loop-cap-ident-rank-only": "adaptive-loop-cap-only",
-                   "drl-loop-cap-ident-rank48-only": "adaptive-loop-cap-only",
-                   "drl-loop-cap-ident-rank48-p10-only": "adaptive-loop-cap-only",
-                   "drl-loop-cap-shape-only": "adaptive-loop-cap-only",
-                   "drl-loop-cap-shape-rank-only": "adaptive-loop-cap-only",
-                   "drl-loop-cap-shape-rank48-only": "adaptive-loop-cap-only",
+                   **dict.fromkeys(IDENTIFIED, "adaptive-loop-cap-only"),
                    "drl-paper": "paper"}
 
 
@@ -511,9 +510,9 @@ def run_benchmark(*, suite: str = "full", out: Path = Path("results/benchmark"),
                      methods=[m for m in chosen if m in FIXED_METHODS], say=say)
 
 
-__all__ = ["IDENTIFIED_METHODS", "POLICY_PREFIXES", "SUITES", "Benchmark", "Suite", "Task",
-           "benchmark", "find_policies", "identified_model", "run_benchmark", "run_task",
-           "tune_task"]
+__all__ = ["IDENTIFIED", "IDENTIFIED_METHODS", "POLICY_PREFIXES", "SUITES", "Benchmark",
+           "Identified", "Suite", "Task", "benchmark", "find_policies", "identified_model",
+           "run_benchmark", "run_task", "tune_task"]
 
 
 if __name__ == "__main__":  # ``python -m experiments.benchmark``: a shim onto the command line

@@ -238,14 +238,7 @@ def test_the_benchmark_s_shape_methods_get_the_shape_model_and_score_over_10_per
     as such), for the other identified methods the one-point fit, cached apart; the rank
     methods' periods are those the README states."""
     from cathlab.scenario import load_scenario, resolve_scenario
-    from experiments.benchmark import (
-        RANK_OF,
-        RANK_PERIODS_OF,
-        SHAPE_METHODS,
-        Task,
-        _scenario,
-        identified_model,
-    )
+    from experiments.benchmark import IDENTIFIED, Task, _scenario, identified_model
 
     base = load_scenario(resolve_scenario("adaptive"))
     data = base.to_data(resolved=True)
@@ -256,10 +249,11 @@ def test_the_benchmark_s_shape_methods_get_the_shape_model_and_score_over_10_per
     shaped = identified_model(Task(method="drl-loop-cap-shape-rank48-only", **common), s)
     plain = identified_model(Task(method="drl-loop-cap-ident-rank48-only", **common), s)
     assert shaped.mass_scale == pytest.approx(2.0, rel=0.1) and plain.mass_scale == 1.0
-    assert set(SHAPE_METHODS) == {"drl-loop-cap-shape-only", "drl-loop-cap-shape-rank-only",
-                                  "drl-loop-cap-shape-rank48-only"}
-    assert RANK_OF["drl-loop-cap-shape-rank-only"] == 4
-    assert {m: RANK_PERIODS_OF.get(m, 1) for m in RANK_OF} == {
+    assert {m for m, how in IDENTIFIED.items() if how.shape} == {
+        "drl-loop-cap-shape-only", "drl-loop-cap-shape-rank-only",
+        "drl-loop-cap-shape-rank48-only"}
+    assert IDENTIFIED["drl-loop-cap-shape-rank-only"].rank == 4
+    assert {m: how.periods for m, how in IDENTIFIED.items() if how.rank is not None} == {
         "drl-loop-cap-ident-rank-only": 1, "drl-loop-cap-ident-rank48-only": 1,
         "drl-loop-cap-ident-rank48-p10-only": 10, "drl-loop-cap-shape-rank-only": 10,
         "drl-loop-cap-shape-rank48-only": 10}

@@ -96,6 +96,28 @@ def _plant_z(axis: AxisParams, dt: float) -> tuple[np.ndarray, np.ndarray]:
     return num, np.polymul(np.atleast_1d(dd), [1.0, 0.0])
 
 
+def _angular(name: str, period: float, dt: float) -> float:
+    """The angular frequency of a relay's ``period`` (s), refused (one line) at or above the
+    Nyquist rate of ``dt``."""
+    w = 2.0 * math.pi / period
+    if w * dt >= math.pi:
+        raise ValueError(f"LoopModel {name} = {period!r}: expected a period longer than two "
+                         f"control periods ({2 * dt:g} s)")
+    return w
+
+
+def _through_point(num: np.ndarray, den: np.ndarray, w: float, dt: float,
+                   ku: float) -> tuple[float, float]:
+    """The dead time (in samples, unrounded) that makes the plant ``num / den``'s phase
+    -180 deg at ``w``, and the gain that makes its magnitude ``1 / ku`` there: the relay's
+    point, met by the rest of the loop."""
+    z = np.exp(1j * w * dt)
+    g = np.polyval(num, z) / np.polyval(den, z)
+    phase = float(np.angle(g))
+    phase = phase - 2.0 * math.pi if phase > 0 else phase
+    return (math.pi + phase) / (w * dt), 1.0 / (ku * abs(g))
+
+
 @dataclass(frozen=True)
 class LoopModel:
     """The identified loop (module docstring): the nominal plant at ``dt`` with ``dead_samples``
@@ -153,22 +175,13 @@ class LoopModel:
         ku = _finite_positive("ku", ku, " N/mm")
         pu = _finite_positive("pu", pu, " s")
         dt = _finite_positive("dt", dt, " s")
-        w = 2.0 * math.pi / pu
-        if w * dt >= math.pi:
-            raise ValueError(f"LoopModel pu = {pu!r}: expected a period longer than two control "
-                             f"periods ({2 * dt:g} s)")
-        num, den = _plant_z(nominal, dt)
-        z = np.exp(1j * w * dt)
-        g0 = np.polyval(num, z) / np.polyval(den, z)
-        phase = float(np.angle(g0))
-        phase = phase - 2.0 * math.pi if phase > 0 else phase
+        w = _angular("pu", pu, dt)
         # the dead time supplies the rest of the -180 deg at w (none when the nominal lags more)
-        extra = (math.pi + phase) / (w * dt)
+        extra, gain = _through_point(*_plant_z(nominal, dt), w, dt, ku)
         n = max(0, int(round(extra)))
         if n * dt > MAX_DEAD_S:
             raise ValueError(f"LoopModel pu = {pu!r} s: the relay's point needs {n * dt:.3g} s of "
                              f"dead time, expected at most {MAX_DEAD_S:g} s")
-        gain = 1.0 / (ku * abs(g0))
         return cls(nominal, n, float(gain), dt, d_scale, d_filter_tau, gain_margin)
 
     @classmethod
@@ -193,15 +206,11 @@ class LoopModel:
         r = hysteresis_ratio
         if not (isinstance(r, (int, float)) and not isinstance(r, bool) and 0.0 < r < 1.0):
             raise ValueError(f"LoopModel hysteresis_ratio = {r!r}: expected h / a in (0, 1)")
-        for name, p in (("pu", pu), ("pu_h", pu_h)):
-            if 2.0 * math.pi / p * dt >= math.pi:
-                raise ValueError(f"LoopModel {name} = {p!r}: expected a period longer than two "
-                                 f"control periods ({2 * dt:g} s)")
+        w1, w2 = _angular("pu", pu, dt), _angular("pu_h", pu_h, dt)
         grid = SHAPE_SCALES if scales is None else tuple(float(s) for s in scales)
         if not grid or not all(math.isfinite(s) and s > 0 for s in grid):
             raise ValueError(f"LoopModel scales = {scales!r}: expected finite factors > 0")
-        w1, w2 = 2.0 * math.pi / pu, 2.0 * math.pi / pu_h
-        z1, z2 = np.exp(1j * w1 * dt), np.exp(1j * w2 * dt)
+        z2 = np.exp(1j * w2 * dt)
         target = math.log(1.0 / ku_h) + 1j * (math.asin(r) - math.pi)
         most = int(MAX_DEAD_S / dt)
         best: tuple[float, float, float, int, float] | None = None
@@ -209,12 +218,9 @@ class LoopModel:
             for st in grid:
                 axis = replace(nominal, mass=nominal.mass * sm, motor_tau=nominal.motor_tau * st)
                 num, den = _plant_z(axis, dt)
-                g1 = np.polyval(num, z1) / np.polyval(den, z1)
-                phase = float(np.angle(g1))
-                phase = phase - 2.0 * math.pi if phase > 0 else phase
-                n = min(most, max(0, int(round((math.pi + phase) / (w1 * dt)))))
-                left = math.pi + phase - n * w1 * dt  # the -180 deg the dead time does not make
-                k = 1.0 / (ku * abs(g1))
+                extra, k = _through_point(num, den, w1, dt, ku)
+                n = min(most, max(0, int(round(extra))))
+                left = (extra - n) * w1 * dt  # the -180 deg the dead time does not make
                 g2 = k * np.polyval(num, z2) / np.polyval(den, z2) * z2 ** (-n)
                 miss = complex(np.log(g2)) - target
                 miss = complex(miss.real, (miss.imag + math.pi) % (2.0 * math.pi) - math.pi)
@@ -277,11 +283,10 @@ class LoopModel:
         ``periods`` P > 1: the root of the sum of the squared errors at ``hold_s``, 2 ``hold_s``,
         ... P ``hold_s``, the RMS error at the end of a hold when the setpoint steps every
         ``hold_s`` by independent amounts of unit RMS (superposition: each earlier step's
-        response still settling). Simulated in
-        state space (the certificate's plant, :attr:`plant`: ZOH at ``dt``, with its sample
-        delay; the dead time as a shift register), all sets at once; the PID is :class:`slave.Pid`'s law
-        unsaturated: the integral updated before the output, the filtered derivative on the
-        measurement (no setpoint kick)."""
+        response still settling). Simulated in state space (the certificate's plant,
+        :attr:`plant`: ZOH at ``dt``, with its sample delay; the dead time as a shift register),
+        all sets at once; the PID is :class:`slave.Pid`'s law unsaturated: the integral updated
+        before the output, the filtered derivative on the measurement (no setpoint kick)."""
         from scipy.signal import tf2ss
 
         g = np.asarray(gains, dtype=np.float64).reshape(-1, 3)
